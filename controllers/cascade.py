@@ -56,6 +56,7 @@ class CascadeController:
         self.velocity_pi = PID(kp=gains.velocity_kp, ki=gains.velocity_ki, dt_s=dt_s,
                                output_limit=current_limit_A, anti_windup="clamp")
         self.accel_to_current = inertia_kg_m2 / torque_constant_Nm_A  # A per rad/s^2
+        self.position_kp = gains.position_kp
         self.position_error = 0.0
 
     def reset(self) -> None:
@@ -66,9 +67,8 @@ class CascadeController:
                velocity_ref: float = 0.0, acceleration_ref: float = 0.0) -> float:
         """One servo period. In position mode pass position_meas; velocity_ref is the feed-forward."""
         if position_meas is not None:
-            self.position_error = position_ref - position_meas
-            velocity_cmd = self.gains.position_kp * self.position_error + velocity_ref
+            self.position_error = error = position_ref - position_meas
+            velocity_cmd = self.position_kp * error + velocity_ref
         else:
             velocity_cmd = velocity_ref
-        return self.velocity_pi.update(velocity_cmd - velocity_est,
-                                       feedforward=self.accel_to_current * acceleration_ref)
+        return self.velocity_pi.update(velocity_cmd - velocity_est, 0.0, self.accel_to_current * acceleration_ref)

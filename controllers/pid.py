@@ -58,20 +58,22 @@ class PID:
 
     def update(self, error: float, measurement: float = 0.0, feedforward: float = 0.0) -> float:
         """One sample: returns the saturated output. `measurement` feeds the derivative term."""
-        if self.kd > 0.0:
+        kd = self.kd
+        if kd > 0.0:
             if self._last_measurement is not None:
                 raw = -(measurement - self._last_measurement) / self.dt_s
                 a = self.dt_s / (self.derivative_filter_s + self.dt_s)
                 self._derivative += a * (raw - self._derivative)
             self._last_measurement = measurement
-        unsat = self.kp * error + self.integral + self.kd * self._derivative + feedforward
+        unsat = self.kp * error + self.integral + kd * self._derivative + feedforward
         limit = self.output_limit
         out = limit if unsat > limit else (-limit if unsat < -limit else unsat)
-        self.saturated = out != unsat
-        if self.ki > 0.0:
+        self.saturated = saturated = out != unsat
+        ki = self.ki
+        if ki > 0.0:
             if self.anti_windup == "clamp":
-                if not (self.saturated and (unsat - out) * error > 0.0):
-                    self.integral += self.ki * error * self.dt_s
+                if not (saturated and (unsat - out) * error > 0.0):
+                    self.integral += ki * error * self.dt_s
             else:
-                self.integral += (self.ki * error + (out - unsat) / self.tracking_time_s) * self.dt_s
+                self.integral += (ki * error + (out - unsat) / self.tracking_time_s) * self.dt_s
         return out

@@ -16,6 +16,7 @@ its lag can be shown: a 2nd-order Butterworth at 0.1 Hz delays slow signals by s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -248,10 +249,18 @@ class FTProcessor:
 
     def force_N(self, raw_wrench: np.ndarray) -> float:
         """One raw (6,) wrench -> axis force (N), low-passed if a filter is set (streaming)."""
-        w = _wrench_array("raw_wrench", raw_wrench)
-        if w.shape != (6,):
-            raise ValueError(f"raw_wrench must have shape (6,), got {w.shape}")
-        f = float(self._row @ (w - self.calibration.bias))
+        w = raw_wrench
+        if type(w) is np.ndarray and w.shape == (6,) and w.dtype == np.float64:
+            # per-sample fast path: a non-finite entry makes the product non-finite (NaN or inf), so the
+            # full check (with its error naming the entry) only runs then
+            f = float(self._row @ (w - self.calibration.bias))
+            if not math.isfinite(f):
+                _wrench_array("raw_wrench", w)
+        else:
+            w = _wrench_array("raw_wrench", w)
+            if w.shape != (6,):
+                raise ValueError(f"raw_wrench must have shape (6,), got {w.shape}")
+            f = float(self._row @ (w - self.calibration.bias))
         return f if self.lowpass is None else self.lowpass.step(f)
 
     def force_batch_N(self, raw_wrench: np.ndarray) -> np.ndarray:

@@ -7,12 +7,16 @@ What it does, for each phantom:
 
 1. Analysis (python-control, ``controllers.stability``) of the position-force (P-F) loop built from the
    objects the simulation uses: the Touch master (``MasterDeviceParams.touch("depth")``), the default
-   hand (``HandImpedance()``), the rig's drive cascade and phantom (``haptic_env.teleop_slave.rig_linearisation``:
-   cascade gains from ``RigParams.drive`` via ``controllers.cascade_gains``, phantom stiffness from the
-   quasi-static force curve over 0-10 mm, damping k_e x relaxation time). Critical round-trip delay,
-   exact (phase margin over crossover) and by Nyquist, Pade orders 1-6 with their errors, the sampled
-   loop at 1 kHz (which includes the simulation's extra sample), the critical-gain curve (the predicted
-   boundary), Llewellyn's eta over frequency, Colgate's bound.
+   hand (``HandImpedance()``) and the rig's slave at its operating point: the depth where the hand
+   balances the reflected force at kf_ref (``haptic_env.teleop_slave.operating_indentation``), and there
+   the sampled model of the rig (``rig_sampled_slave``: both drives at their 2 kHz servo rate with
+   observer, PI / P cascade, current loop and CSP interpolation, closed around MuJoCo's linearisation of
+   the mechanics and the phantom columns, lifted to the 1 kHz loop). The sampled loop at 1 kHz (which
+   includes the simulation's extra sample) gives the critical delays compared with the simulation and the
+   critical-gain curve (the predicted boundary). The continuous analyses (exact critical delay by phase
+   margin and by Nyquist, Pade orders 1-6 with their errors, Llewellyn's eta, Colgate's bound) use its
+   continuous approximation: the drive cascade as a continuous TF and the contact impedance k_e + b_e s
+   matched at the sampled loop's crossover at kf_ref.
 2. Simulation of the closed loop (``controllers.teleop.TeleopLoop`` + ``haptic_env.teleop_slave.RigSlave`` on
    ``SimBackend``) at every grid point (round-trip delay x force gain kf) for P-F and TDPA (force gain kf),
    and at every delay for wave variables (impedance b = 10 N s/m; wave variables have no force gain, their
@@ -36,7 +40,11 @@ Stability label (objective, ``controllers.teleop.label_stability`` with the sett
 the operator reaches hold (1.2 s) and 0.3 s of settling, compare the early and late quarter of the rest
 of the run: a run is unstable if the master's late peak deviation from its late mean exceeds 1 mm (a
 limit cycle: the knife leaves the tissue and bounces), or exceeds 0.5 mm and has grown from the early
-window, or is not finite; otherwise stable. Noise-driven jitter of stable runs is about 0.1-0.2 mm.
+window as an oscillation (at least 3 sign changes in the late window) or as an excursion still departing
+at the end, or is not finite; otherwise stable. Noise-driven jitter of stable runs is about 0.1-0.2 mm.
+A single late aperiodic excursion that turns back is not growth: TDPA on ecoflex30 at kf = 1 without
+delay steps back once by 0.9 mm at 4.3 s, when its observer lets the energy stored in the phantom out,
+and then settles (to 2 um by 6 s in a 20 s run; nothing recurs).
 
 Prediction at a grid point: stable iff kf < kf*(T), the sampled loop's critical gain at that channel
 delay. ``agreement_fraction`` counts the P-F grid points where prediction and label agree, excluding
@@ -63,7 +71,10 @@ summary.json keys (SI unless suffixed; per phantom nested under the phantom's na
   unstable_points[arch]                                     [tissue, gain, delay_ms] of every unstable wave/TDPA run
   tracking_rmse_mm[arch]["100" | "300"], force_rmse_N[arch][...]  first phantom, kf_ref (see ``_errors``)
   realtime_factor                                           simulated s / wall s of the loop (after reset)
-  llewellyn_min_eta[tissue], colgate[tissue], stiffness_N_per_m[tissue], wall_time_s
+  llewellyn_min_eta[tissue], colgate[tissue], wall_time_s
+  stiffness_N_per_m[tissue], damping_Ns_per_m[tissue]     k_e, b_e of the continuous approximation
+  operating_indentation_mm[tissue]                          operating depth of the linearisation (kf_ref)
+  impedance_match_rad_s[tissue]                             frequency where k_e + b_e s matches the impedance
 """
 
 from __future__ import annotations
@@ -229,6 +240,7 @@ def analyse(tissue: str, gains: list[float], delays_ms: list[int], source: str, 
     import control as ct
 
     from controllers.stability import (
+        LinearEnvironment,
         SlaveTracking,
         colgate_bound,
         delay_margin,
@@ -243,25 +255,47 @@ def analyse(tissue: str, gains: list[float], delays_ms: list[int], source: str, 
     from controllers.stability.plots import plot_bode, plot_nyquist
     from controllers.teleop import PositionForceParams
     from haptic_env.params import RigParams
-    from haptic_env.teleop_slave import force_estimate_filter, rig_linearisation
+    from haptic_env.teleop_slave import (
+        force_estimate_filter,
+        operating_indentation,
+        rig_environment,
+        rig_sampled_slave,
+        rig_slave_tracking,
+        tool_reflected_mass_kg,
+    )
 
     rig = RigParams().with_phantom(tissue)
-    lin = rig_linearisation(rig)
-    tracking = lin.tracking
+    master, operator = master_and_operator()
+    # operating point: the static balance of hand and reflected force at the reference gain
+    depth = operating_indentation(rig, operator.hand.stiffness_N_per_m, OPERATOR_TARGET_M - rig.contact_travel_m,
+                                  KF_REF)
+    sampled_rig = rig_sampled_slave(rig, depth)
+    sampled = sampled_rig
+    h = None
     if source == "fused":
         from haptic_env.envs.base import estimator_calibration
 
         h = force_estimate_filter(rig, estimator_calibration(rig))
+        sampled = sampled_rig.with_force_filter(h)
+    # the continuous approximation (for the exact-delay, Pade, Nyquist and two-port analyses): the phantom's
+    # impedance matched at the sampled loop's crossover at kf_ref, and the continuous drive cascade
+    probe = linear_model(PositionForceParams(KF_REF), master, operator.hand, LinearEnvironment(0.0),
+                         SlaveTracking.ideal(), sampled_slave=sampled)
+    w_match = sampled_margins(probe, DT_S).crossover_rad_s
+    environment = rig_environment(rig, frequency_rad_s=w_match if math.isfinite(w_match) else None,
+                                  sampled=sampled_rig)
+    tracking = rig_slave_tracking(rig, environment)
+    if h is not None:
         tracking = SlaveTracking(ct.tf(ct.minreal(tracking.tf() * h, verbose=False)))
-    master, operator = master_and_operator()
 
     def model(kf: float, delay_s: float = 0.0):
-        return linear_model(PositionForceParams(kf), master, operator.hand, lin.environment, tracking,
-                            delay_s / 2, delay_s / 2)
+        return linear_model(PositionForceParams(kf), master, operator.hand, environment, tracking,
+                            delay_s / 2, delay_s / 2, sampled_slave=sampled)
 
-    res: dict[str, Any] = {"stiffness_N_per_m": lin.environment.stiffness_N_per_m,
-                           "damping_Ns_per_m": lin.environment.damping_Ns_per_m,
-                           "reflected_mass_kg": lin.reflected_mass_kg}
+    res: dict[str, Any] = {"stiffness_N_per_m": environment.stiffness_N_per_m,
+                           "damping_Ns_per_m": environment.damping_Ns_per_m,
+                           "reflected_mass_kg": tool_reflected_mass_kg(rig), "indentation_m": depth,
+                           "impedance_match_rad_s": w_match}
     m_ref, m_1 = model(KF_REF), model(1.0)
     exact_ref, exact_1 = delay_margin(m_ref), delay_margin(m_1)
     samp_ref, samp_1 = sampled_margins(m_ref, DT_S), sampled_margins(m_1, DT_S)
@@ -284,7 +318,7 @@ def analyse(tissue: str, gains: list[float], delays_ms: list[int], source: str, 
     res["llewellyn_min_eta"] = lw.worst_eta
     res["llewellyn_absolutely_stable"] = lw.absolutely_stable
     b_total = master.damping_Ns_per_m + operator.hand.damping_Ns_per_m
-    k_ref = KF_REF * lin.environment.stiffness_N_per_m
+    k_ref = KF_REF * environment.stiffness_N_per_m
     cb = colgate_bound(master.damping_Ns_per_m, DT_S, k_ref)
     res["colgate"] = {"device_max_stiffness_N_per_m": cb.max_stiffness_N_per_m, "reflected_stiffness_N_per_m": k_ref,
                       "passive_at_kf_ref_no_delay": cb.passive,
@@ -542,6 +576,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "llewellyn_min_eta": {t: analyses[t]["llewellyn_min_eta"] for t in tissues},
         "colgate": {t: analyses[t]["colgate"] for t in tissues},
         "stiffness_N_per_m": {t: analyses[t]["stiffness_N_per_m"] for t in tissues},
+        "damping_Ns_per_m": {t: analyses[t]["damping_Ns_per_m"] for t in tissues},
+        "operating_indentation_mm": {t: analyses[t]["indentation_m"] * 1e3 for t in tissues},
+        "impedance_match_rad_s": {t: analyses[t]["impedance_match_rad_s"] for t in tissues},
         "crossover_rad_s": {t: analyses[t]["crossover_rad_s"] for t in tissues},
         "runs": len(all_runs) + sum(crit[t]["runs"] for t in tissues),
         "wall_time_s": time.perf_counter() - t_start,

@@ -4,11 +4,13 @@
         --out DIR [--seed S] [--quick]
 
 Hyper-parameters come from the task's own `agents.toml` (next to its env module, one table per
-algorithm); command-line values override `total_timesteps` and `n_envs`. Training uses subprocess
+algorithm); command-line values override `total_timesteps` and `n_envs`. A `[ppo.pretrain]` table warm-starts
+the policy by behaviour cloning with DAgger from the task's scripted demonstrator before PPO
+(`experiments.behaviour_cloning`); its figures go to summary.json and run.json. Training uses subprocess
 vector envs (`SubprocVecEnv`, `VecMonitor`), SB3's progress bar, an evaluation callback on a separate
 env (best model kept), checkpoints and TensorBoard logs. Writes DIR/model.zip, DIR/best_model.zip,
-DIR/run.json (env id, algo, hyper-parameters, seed, wall time), DIR/evaluations.npz, DIR/learning_curve.png,
-DIR/tb/ (TensorBoard), DIR/checkpoints/.
+DIR/pretrained_model.zip (with a pretrain table), DIR/run.json (env id, algo, hyper-parameters, seed, wall
+time), DIR/evaluations.npz, DIR/learning_curve.png, DIR/tb/ (TensorBoard), DIR/checkpoints/.
 """
 
 from __future__ import annotations
@@ -60,16 +62,23 @@ def train(env_id: str, algo: str, out: Path, timesteps: int | None = None, n_env
           env_kwargs: dict[str, Any] | None = None, progress_bar: bool = True, eval_episodes: int = 10,
           overrides: dict[str, Any] | None = None) -> dict:
     """Train `algo` on `env_id` with the task's agents.toml, `overrides` replacing entries of it."""
+    import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
     from stable_baselines3.common.vec_env import VecMonitor
 
+    # one learner thread: the subprocess envs occupy the cores, and an oversubscribed torch is many times
+    # slower (a 256x256 MLP step: 53 ms with one thread, 600 ms with two, on this 2-core machine under load)
+    torch.set_num_threads(1)
     cfg = task_config(env_id, algo)
     cfg.update(overrides or {})
     total = int(timesteps if timesteps is not None else cfg.pop("total_timesteps"))
     cfg.pop("total_timesteps", None)
     n = int(n_envs if n_envs is not None else cfg.pop("n_envs", 1))
     cfg.pop("n_envs", None)
+    pretrain_cfg = cfg.pop("pretrain", None)
+    if pretrain_cfg is not None and algo != "ppo":
+        raise ValueError(f"a pretrain table is supported for ppo only, not {algo!r}")
     out = prepare_out(out)
     venv = VecMonitor(make_vec(env_id, n, seed, env_kwargs))
     eval_env = VecMonitor(make_vec(env_id, 1, seed + 10_000, env_kwargs, subprocess=False))
@@ -85,15 +94,28 @@ def train(env_id: str, algo: str, out: Path, timesteps: int | None = None, n_env
         CheckpointCallback(save_freq=max(1, total // (4 * n)), save_path=str(out / "checkpoints"), name_prefix=algo),
     ]
     t0 = time.perf_counter()
+    pretrain_stats: dict[str, float] = {}
+    if pretrain_cfg is not None:
+        from stable_baselines3.common.evaluation import evaluate_policy
+
+        from experiments.behaviour_cloning import pretrain
+
+        pretrain_stats = pretrain(model, venv, pretrain_cfg, gamma=float(cfg.get("gamma", 0.99)), seed=seed,
+                                  progress_bar=progress_bar)
+        returns, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True,
+                                     return_episode_rewards=True)
+        pretrain_stats["pretrained_eval_mean_return"] = float(np.mean(returns))
+        pretrain_stats["pretrain_seconds"] = time.perf_counter() - t0
+        model.save(out / "pretrained_model.zip")  # the cloned policy, before PPO
     model.learn(total_timesteps=total, callback=callbacks, progress_bar=progress_bar)
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
     venv.close()
     eval_env.close()
     run = {"env_id": env_id, "algo": algo, "seed": seed, "timesteps": total, "n_envs": n, "hyperparameters": cfg,
-           "env_kwargs": env_kwargs or {}, "train_seconds": wall}
+           "env_kwargs": env_kwargs or {}, "train_seconds": wall, "pretrain": pretrain_cfg, **pretrain_stats}
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str) + "\n")
-    summary = {"train_seconds": wall, "timesteps": total, "n_envs": n}
+    summary = {"train_seconds": wall, "timesteps": total, "n_envs": n, **pretrain_stats}
     ev = out / "evaluations.npz"
     if ev.exists():
         data = np.load(ev)

@@ -24,10 +24,13 @@ recursive least squares per step) is skipped: the slave runs the estimator's dif
 model, F/T processor and Kalman fusion itself, exactly as ``RigEstimator.update`` does, so the fused
 force is the same number (``full_estimator=True`` runs ``RigEstimator.update`` instead).
 
-The linear model of the rig's slave for ``controllers.stability`` (:func:`rig_slave_tracking`,
-:func:`rig_environment`) is built from the same ``RigParams``: drive cascade gains from
-``controllers.cascade_gains`` with the axis inertia the simulated drive uses, observer, current loop,
-carriage friction, and the phantom stiffness linearised over the operating range.
+The linear model of the rig's slave for ``controllers.stability`` is built from the same ``RigParams`` and
+the simulation's own parts: :func:`rig_sampled_slave` is the sampled model the 1 kHz loop sees (the tool
+and tissue drives at their 2 kHz servo rate, with the tracking observer, the PI / P cascade, the current
+loop's exact step matrices and the CSP interpolation, closed around MuJoCo's own linearisation of one
+physics step of the mechanics and the phantom's columns at the operating depth, lifted to the control
+period); :func:`rig_slave_tracking` and :func:`rig_environment` are its continuous approximation for the
+continuous analyses; :func:`operating_indentation` gives the operating depth of a position-force loop.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from dataclasses import dataclass
 import control as ct
 
 from controllers import cascade_gains
-from controllers.stability import LinearEnvironment, SlaveTracking
+from controllers.stability import LinearEnvironment, SampledSlave, SlaveTracking
 from controllers.teleop import SlaveReading
 from haptic_env.backend import TOOL_AXIS, AxisSetpoints, Backend, DriveMode
 from haptic_env.estimation import EstimatorCalibration, RigEstimator
@@ -50,7 +53,12 @@ __all__ = [
     "RigLinearisation",
     "rig_environment",
     "rig_linearisation",
+    "rig_mechanics_step",
+    "rig_sampled_slave",
+    "rig_servo_model",
     "rig_slave_tracking",
+    "operating_indentation",
+    "quasi_static_force_N",
     "tool_reflected_mass_kg",
 ]
 
@@ -221,13 +229,31 @@ def tool_reflected_mass_kg(rig: RigParams) -> float:
     return ax.carriage_mass_kg + rig.motor.rotor_inertia_kg_m2 / ax.m_per_motor_rad**2
 
 
-def rig_environment(rig: RigParams, stiffness_N_per_m: float | None = None) -> LinearEnvironment:
-    """The phantom linearised at the operating depth: stiffness (N/m) from the quasi-static force curve over
-    0-10 mm (``experiments.fusion_accuracy.true_stiffness_N_m``, cached per rig) unless given; damping
-    b_e = k_e x ``PhantomParams.relaxation_time_s`` (each column's damper is its rest stiffness times that
-    time; the shear coupling between columns is undamped, so this slightly over-estimates b_e)."""
-    k = true_stiffness(rig) if stiffness_N_per_m is None else float(stiffness_N_per_m)
-    return LinearEnvironment(k, k * rig.phantom.relaxation_time_s)
+def rig_environment(rig: RigParams, stiffness_N_per_m: float | None = None, frequency_rad_s: float | None = None,
+                    sampled: SampledSlave | None = None, indentation_m: float | None = None) -> LinearEnvironment:
+    """The phantom as k_e + b_e s for the continuous analyses, linearised at the operating depth.
+
+    Without ``stiffness_N_per_m``: the contact impedance of the sampled rig model (``sampled``, or
+    :func:`rig_sampled_slave` at ``indentation_m``, default ``DEFAULT_INDENTATION_M``) matched at one
+    frequency: Z = f_e / x_s read at the same step, advanced by the one physics step by which the force
+    reading precedes the position reading, k_e = Re Z(jw), b_e = Im Z(jw) / w at ``frequency_rad_s``
+    (default 2 pi x 0.5 Hz, the quasi-static slope and the low-frequency damping). Pass the loop's crossover
+    to match the impedance where the margin is decided: the column model's dynamic stiffness rises with
+    frequency (about 3 % at 5 Hz: the damped columns beside the knife stiffen the shear coupling).
+    With ``stiffness_N_per_m`` (N/m): that stiffness and b_e = k_e x ``PhantomParams.relaxation_time_s``
+    (the column damper's ratio, an upper bound: the undamped shear coupling lowers it to about 0.7 x)."""
+    if stiffness_N_per_m is not None:
+        k = float(stiffness_N_per_m)
+        return LinearEnvironment(k, k * rig.phantom.relaxation_time_s)
+    import numpy as np
+
+    w = 2 * math.pi * 0.5 if frequency_rad_s is None else float(frequency_rad_s)
+    if not (math.isfinite(w) and w > 0):
+        raise ValueError(f"rig_environment: frequency_rad_s must be > 0, got {frequency_rad_s!r}")
+    if sampled is None:
+        sampled = rig_sampled_slave(rig, DEFAULT_INDENTATION_M if indentation_m is None else indentation_m)
+    z = complex(sampled.impedance(np.array([w]))[0]) * complex(np.exp(1j * w * rig.physics_timestep_s))
+    return LinearEnvironment(max(z.real, 0.0), max(z.imag / w, 0.0))
 
 
 _STIFFNESS_CACHE: dict[RigParams, float] = {}
@@ -259,11 +285,10 @@ def rig_slave_tracking(rig: RigParams, environment: LinearEnvironment | None = N
     dt / 2 (the ZOH discretisation of the sampled model holds it). Coulomb friction, current limits and
     encoder quantisation are not linear and are left out.
 
-    Known error (measured by a sine test on SimBackend at 4-6 Hz, in contact): the simulated drive tracks
-    with 3-6 % more gain than this continuous model (its 2 kHz discrete observer and PI are not modelled),
-    and the phantom's dynamic stiffness is 2-4 % above the quasi-static slope with about 0.7 x the damping
-    of ``rig_environment``. Near the master-hand resonance the critical delay is sensitive to loop gain, so
-    the simulated critical delay lies 4 % (ecoflex10) to 10 % (ecoflex30) below this model's prediction.
+    Known error: the simulated drive tracks with 2-3 % more gain near 5-6 Hz than this continuous model
+    (its 2 kHz discrete observer, PI and interpolation are not in it); :func:`rig_sampled_slave` models
+    them and is the model the sampled loop uses. The continuous critical delay is therefore about 5 % above
+    the sampled one.
     """
     ax, motor, drive = rig.tool_axis, rig.motor, rig.drive
     r = ax.m_per_motor_rad
@@ -290,20 +315,64 @@ def rig_slave_tracking(rig: RigParams, environment: LinearEnvironment | None = N
 
 @dataclass(frozen=True)
 class RigLinearisation:
-    """What the stability analysis of the rig loop is handed (SI units)."""
+    """What the stability analysis of the rig loop is handed (SI units).
+
+    ``sampled`` is the rig's slave (drive at its servo rate, mechanics, phantom) lifted to the control
+    period, for the sampled loop; ``environment`` and ``tracking`` are the continuous approximation of it
+    for the continuous analyses (margins, Pade, Nyquist, two-port); ``indentation_m`` the operating depth."""
 
     environment: LinearEnvironment
     tracking: SlaveTracking
     reflected_mass_kg: float
     contact_travel_m: float
     control_period_s: float
+    sampled: SampledSlave | None = None
+    indentation_m: float = float("nan")
 
 
-def rig_linearisation(rig: RigParams, stiffness_N_per_m: float | None = None) -> RigLinearisation:
-    """Tissue and slave tracking of the rig at its operating point, from ``rig`` alone."""
-    env = rig_environment(rig, stiffness_N_per_m)
+def rig_linearisation(rig: RigParams, stiffness_N_per_m: float | None = None, indentation_m: float | None = None,
+                      frequency_rad_s: float | None = None) -> RigLinearisation:
+    """Tissue and slave of the rig at its operating point (``indentation_m`` into the phantom, default
+    ``DEFAULT_INDENTATION_M``), from ``rig`` alone: the sampled model (:func:`rig_sampled_slave`) and its
+    continuous approximation (:func:`rig_environment` at ``frequency_rad_s``, :func:`rig_slave_tracking`).
+    ``stiffness_N_per_m`` overrides the continuous environment's stiffness (the sampled model keeps the
+    phantom's own)."""
+    depth = DEFAULT_INDENTATION_M if indentation_m is None else float(indentation_m)
+    sampled = rig_sampled_slave(rig, depth)
+    env = rig_environment(rig, stiffness_N_per_m, frequency_rad_s, sampled)
     return RigLinearisation(env, rig_slave_tracking(rig, env), tool_reflected_mass_kg(rig), rig.contact_travel_m,
-                            rig.control_period_s)
+                            rig.control_period_s, sampled, depth)
+
+
+def operating_indentation(rig: RigParams, hand_stiffness_N_per_m: float, intended_indentation_m: float,
+                          force_gain: float) -> float:
+    """Static operating depth (m) of the knife in position-force teleoperation: the hand (stiffness k_h,
+    N/m, towards an intended knife depth d) balances the reflected force, k_h (d - x) = kf F(x), with F
+    the phantom's quasi-static force at depth x (the simulation posed at x, columns settled); the drive's
+    integral action leaves no steady following error and the master has no spring of its own."""
+    from scipy.optimize import brentq
+
+    kh, d, kf = float(hand_stiffness_N_per_m), float(intended_indentation_m), float(force_gain)
+    for name, v in (("hand_stiffness_N_per_m", kh), ("intended_indentation_m", d)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"operating_indentation: {name} must be > 0, got {v!r}")
+    if not (math.isfinite(kf) and kf >= 0):
+        raise ValueError(f"operating_indentation: force_gain must be >= 0, got {force_gain!r}")
+    return float(brentq(lambda x: kh * (d - x) - kf * quasi_static_force_N(rig, x), 1e-5, d, xtol=1e-6))
+
+
+def quasi_static_force_N(rig: RigParams, indentation_m: float) -> float:
+    """The phantom's force on the knife (N) posed still at ``indentation_m`` (m) from the undeformed face,
+    columns settled (``haptic_env.sim.posing.pose_axes``, as ``experiments.fusion_accuracy`` measures it)."""
+    import mujoco
+
+    from haptic_env.sim.backend import rig_model
+    from haptic_env.sim.posing import pose_axes
+
+    rm = rig_model(rig)
+    data = mujoco.MjData(rm.model)
+    pose_axes(rm, data, rig.contact_travel_m + float(indentation_m), 0.0, speed_m_s=0.01, settle_s=0.3)
+    return float(rm.knife_contact_force(data)[0])
 
 
 def force_estimate_filter(rig: RigParams, calibration: EstimatorCalibration) -> ct.TransferFunction:
@@ -328,3 +397,261 @@ def force_estimate_filter(rig: RigParams, calibration: EstimatorCalibration) -> 
     k2 = math.sqrt(noise.process_intensity_N2_s3 / r)
     k1 = math.sqrt(2.0 * k2)
     return ct.tf([k1, k2], [1.0, k1, k2])
+
+
+# ---------------------------------------------------------------------------------------------- sampled model
+#: intended indentation of the delay study's operator (hold at 18 mm, the phantom face at 12.5 mm) (m)
+DEFAULT_INDENTATION_M = 0.003
+_SETTLE_S = 1.0  # posing time that lets the columns' slow shear mode (time constant about 2 s) settle
+
+
+def _static_pose(rig: RigParams, indentation_m: float):
+    """MuJoCo model and data of ``rig`` with the knife held still at ``indentation_m`` into the phantom, the
+    phantom's columns settled against it, and the actuator torques that hold both axes there.
+
+    The model is a copy of the simulation's compiled model with the axes' Coulomb friction (joint
+    frictionloss) removed: it is not linear (at rest it is a stick constraint) and the linear model leaves
+    it out. Returns (model, data, RigModel addresses)."""
+    import copy
+
+    import mujoco
+
+    from haptic_env.sim.backend import rig_model
+    from haptic_env.sim.posing import pose_axes
+
+    rm = rig_model(rig)
+    m = copy.deepcopy(rm.model)
+    m.dof_frictionloss[:] = 0.0
+    rml = copy.copy(rm)
+    rml.model = m
+    d = mujoco.MjData(m)
+    pose_axes(rml, d, rig.contact_travel_m + indentation_m, 0.0, speed_m_s=0.01, settle_s=_SETTLE_S)
+    # torques that hold the axes (qacc = 0 of both carriages): one Newton step per axis on a finite difference
+    for _ in range(3):
+        for j, dof in enumerate((rm.tool_dof, rm.tissue_dof)):
+            mujoco.mj_forward(m, d)
+            a0 = float(d.qacc[dof])
+            d.ctrl[j] += 1e-4
+            mujoco.mj_forward(m, d)
+            slope = (float(d.qacc[dof]) - a0) / 1e-4
+            d.ctrl[j] -= 1e-4 + a0 / slope
+    mujoco.mj_forward(m, d)
+    return m, d, rml
+
+
+def rig_mechanics_step(rig: RigParams, indentation_m: float = DEFAULT_INDENTATION_M):
+    """One physics step of the simulated mechanics linearised at a static operating point (knife held at
+    ``indentation_m``): the matrices of x(j+1) = A x(j) + B u(j), F(j) = Cf x(j) + Df u(j), from MuJoCo's
+    own finite-difference derivative of ``mj_step`` (``mjd_transitionFD``, centred) on the simulation's
+    model (integrator, armature, joint damping, phantom columns, their springs, tendons and dampers, the
+    soft contact constraints; Coulomb friction removed, see :func:`_static_pose`).
+
+    x = (qpos, qvel) deviations (2 nv), u = actuator torques (N m, tool and tissue), F = the knife's contact
+    force (N, ``RigModel.knife_contact_force``), which the simulation evaluates in the forward pass at the
+    start of a step (so a reading taken after a step shows the force of the state before it). Cf, Df are
+    centred differences of that force. Returns (A, B, Cf, Df, info) with info: tool/tissue qpos and dof
+    indices, nv, the static force (N) and the static holding torques."""
+    import mujoco
+    import numpy as np
+
+    if not (math.isfinite(indentation_m) and 0.0 < indentation_m < rig.phantom.knee_m):
+        raise ValueError(f"rig_mechanics_step: indentation_m must be in (0, knee_m), got {indentation_m!r}")
+    m, d, rm = _static_pose(rig, indentation_m)
+    nv, nu = m.nv, m.nu
+    a = np.zeros((2 * nv, 2 * nv))
+    b = np.zeros((2 * nv, nu))
+    mujoco.mjd_transitionFD(m, d, 1e-7, 1, a, b, None, None)
+    q0, v0, u0 = d.qpos.copy(), d.qvel.copy(), d.ctrl.copy()
+    f0 = rm.knife_contact_force(d)[0]
+
+    def force(dq: np.ndarray, dv: np.ndarray, du: np.ndarray) -> float:
+        d.qpos[:] = q0 + dq  # slide joints only: qpos and its tangent space coincide
+        d.qvel[:] = v0 + dv
+        d.ctrl[:] = u0 + du
+        mujoco.mj_forward(m, d)
+        return rm.knife_contact_force(d)[0]
+
+    if m.nq != nv:
+        raise ValueError("rig_mechanics_step: the rig model has non-slide joints; its qpos is not a vector space")
+    cf = np.zeros(2 * nv)
+    df = np.zeros(nu)
+    hq, hv, hu = 1e-8, 1e-6, 1e-6
+    for i in range(nv):
+        e = np.zeros(nv)
+        e[i] = 1.0
+        z = np.zeros(nv)
+        cf[i] = (force(hq * e, z, np.zeros(nu)) - force(-hq * e, z, np.zeros(nu))) / (2 * hq)
+        cf[nv + i] = (force(z, hv * e, np.zeros(nu)) - force(z, -hv * e, np.zeros(nu))) / (2 * hv)
+    for j in range(nu):
+        e = np.zeros(nu)
+        e[j] = 1.0
+        z = np.zeros(nv)
+        df[j] = (force(z, z, hu * e) - force(z, z, -hu * e)) / (2 * hu)
+    force(np.zeros(nv), np.zeros(nv), np.zeros(nu))
+    info = dict(tool_q=rm.tool_qpos, tissue_q=rm.tissue_qpos, tool_v=rm.tool_dof, tissue_v=rm.tissue_dof, nv=nv,
+                force_N=float(f0), holding_torque_Nm=u0)
+    return a, b, cf.reshape(1, -1), df.reshape(1, -1), info
+
+
+def _drive_rows(rig: RigParams, load_inertia_kg_m2: float, m_per_motor_rad: float, n_x: int, iq: int, iv: int):
+    """One servo period of ``haptic_env.sim.drive.AxisDrive`` in position mode, as linear maps.
+
+    State of the drive: s = (observer angle, observer velocity, velocity-PI integral, winding current,
+    current-PI integral); inputs: the mechanical state x (n_x; angle and speed read from qpos[iq] and
+    qvel[iv] through 1 / m_per_motor_rad) and the references (position rad, velocity rad/s). Returns
+    (S_x, S_s, S_w, T_x, T_s, T_w): s+ = S_x x + S_s s + S_w w and torque = T_x x + T_s s + T_w w, with the
+    blocks of the simulation itself: ``TrackingObserver`` (forward Euler, velocity estimate after the
+    update), ``CascadeController`` (position P + velocity feed-forward, PI with the integral updated after
+    its output), ``CurrentLoop`` (its exact one-step transition and mean-current matrices at 24 kHz, back-EMF
+    of the speed held over the step). Saturations, anti-windup and encoder quantisation are not linear and
+    are left out (the operating point is far from them)."""
+    import numpy as np
+
+    from controllers import TrackingObserver
+    from haptic_env.sim.motor import CurrentLoop
+
+    motor, drive = rig.motor, rig.drive
+    dt = rig.physics_timestep_s
+    inertia = motor.rotor_inertia_kg_m2 + load_inertia_kg_m2
+    gains = cascade_gains(inertia, motor.torque_constant_Nm_A, drive.velocity_bandwidth_Hz,
+                          drive.position_bandwidth_Hz, drive.velocity_integral_ratio)
+    obs = TrackingObserver(drive.observer_bandwidth_Hz, dt)
+    cl = CurrentLoop(motor, drive, dt)
+    an = np.array(cl._An).reshape(2, 2)
+    bn = np.array(cl._Bn).reshape(2, 2)
+    cm = np.array(cl._Cm)
+    dm = np.array(cl._Dm)
+    rad = 1.0 / m_per_motor_rad
+    ns = 5
+    # row vectors over the stacked vector v = (x, s, w): angle, speed, drive states, references
+    nv_ = n_x + ns + 2
+
+    def unit(k: int) -> np.ndarray:
+        e = np.zeros(nv_)
+        e[k] = 1.0
+        return e
+
+    theta = rad * unit(iq)
+    speed = rad * unit(iv)
+    th_h, om_h, integ, cur, cint = (unit(n_x + k) for k in range(ns))
+    r_pos, r_vel = unit(n_x + ns), unit(n_x + ns + 1)
+    err_o = theta - th_h
+    th_h1 = th_h + dt * (om_h + obs.l1 * err_o)
+    om_h1 = om_h + dt * obs.l2 * err_o
+    ev = gains.position_kp * (r_pos - theta) + r_vel - om_h1
+    u = gains.velocity_kp * ev + integ
+    integ1 = integ + gains.velocity_ki * dt * ev
+    i_mean = cm[0] * cur + cm[1] * cint + dm[0] * u + dm[1] * speed
+    cur1 = an[0, 0] * cur + an[0, 1] * cint + bn[0, 0] * u + bn[0, 1] * speed
+    cint1 = an[1, 0] * cur + an[1, 1] * cint + bn[1, 0] * u + bn[1, 1] * speed
+    s_next = np.vstack([th_h1, om_h1, integ1, cur1, cint1])
+    torque = motor.torque_constant_Nm_A * i_mean
+    cut = (slice(0, n_x), slice(n_x, n_x + ns), slice(n_x + ns, nv_))
+    return tuple(s_next[:, c] for c in cut) + tuple(torque[c].reshape(1, -1) for c in cut)
+
+
+def rig_servo_model(rig: RigParams, indentation_m: float = DEFAULT_INDENTATION_M) -> tuple[ct.StateSpace, dict]:
+    """The rig's tool and tissue drives closed around the linearised mechanics, one servo period (the
+    physics step, 2 kHz) per sample: a discrete ``control.StateSpace`` with dt = ``physics_timestep_s``.
+
+    Inputs: the tool drive's position reference (carriage m) and velocity reference (m/s) of the servo
+    period; the tissue drive holds its reference. Outputs: tool position (m), tool velocity (m/s) at the
+    start of the period and the knife's contact force (N) the simulation evaluates during it. State:
+    mechanics (:func:`rig_mechanics_step`), then 5 states per drive (:func:`_drive_rows`)."""
+    import numpy as np
+
+    a, b, cf, df, info = rig_mechanics_step(rig, indentation_m)
+    n_x = a.shape[0]
+    nv = info["nv"]
+    tool, tissue = rig.tool_axis, rig.tissue_axis
+    phantom_mass = rig.phantom.n_columns * rig.phantom.column_mass_kg
+    loads = ((tool, tool.carriage_mass_kg * tool.m_per_motor_rad**2, info["tool_q"], nv + info["tool_v"]),
+             (tissue, (tissue.carriage_mass_kg + phantom_mass) * tissue.m_per_motor_rad**2, info["tissue_q"],
+              nv + info["tissue_v"]))  # load inertias as SimBackend builds its drives
+    rows = [_drive_rows(rig, load, ax.m_per_motor_rad, n_x, iq, iv) for ax, load, iq, iv in loads]
+    n = n_x + 10
+    # torque = T_x x + T_s s + T_w w per axis; the tissue drive's references are 0 (deviations)
+    t_full = np.zeros((2, n))
+    t_w = np.zeros((2, 2))
+    for j, (_sx, _ss, _sw, tx, ts, tw) in enumerate(rows):
+        t_full[j, :n_x] = tx
+        t_full[j, n_x + 5 * j:n_x + 5 * j + 5] = ts
+        if j == 0:
+            t_w[j] = tw
+    rad = 1.0 / tool.m_per_motor_rad
+    t_w = t_w * rad  # references in carriage m and m/s
+    big_a = np.zeros((n, n))
+    big_b = np.zeros((n, 2))
+    big_a[:n_x] = b @ t_full
+    big_a[:n_x, :n_x] += a
+    big_b[:n_x] = b @ t_w
+    for j, (sx, ss, sw, _tx, _ts, _tw) in enumerate(rows):
+        r = slice(n_x + 5 * j, n_x + 5 * j + 5)
+        big_a[r, :n_x] = sx
+        big_a[r, r] = ss
+        if j == 0:
+            big_b[r] = sw * rad
+    c = np.zeros((3, n))
+    c[0, info["tool_q"]] = 1.0
+    c[1, nv + info["tool_v"]] = 1.0
+    dmat = np.zeros((3, 2))
+    c[2] = df @ t_full
+    c[2, :n_x] += cf[0]
+    dmat[2] = (df @ t_w)[0]
+    return ct.ss(big_a, big_b, c, dmat, rig.physics_timestep_s), info
+
+
+def rig_sampled_slave(rig: RigParams, indentation_m: float = DEFAULT_INDENTATION_M) -> SampledSlave:
+    """The rig's knife axis in cyclic synchronous position mode as seen by the 1 kHz teleoperation loop:
+    :func:`rig_servo_model` lifted to the control period (``RigParams.substeps`` servo periods per step).
+
+    At loop step k ``RigSlave.step`` sends the CSP target x_c(k); over the coming period the drive ramps
+    its reference linearly from the previous target (``AxisDrive._reference``: x_p + (x_c - x_p) j / n at
+    servo period j = 1..n) with velocity feed-forward (x_c - x_p) / T, and the reading at the end holds the
+    encoder position, the velocity and the contact force of the last servo period's forward pass (the
+    state one physics step before the position's). State: servo-model state, x_p, that force. Outputs
+    (x_s, v_s, f_e) at step k depend on setpoints up to k-1, as ``SampledSlave`` needs. Returned minimal
+    (:meth:`SampledSlave.minimal`: 56 states become about 28 at a scaled error bound near 1e-9).
+
+    Checked against the simulation itself (``tests/test_rig_teleop_slave.py``, a CSP sine in contact on
+    ``SimBackend``): without Coulomb friction the tracking x_s / x_c agrees to 0.1 % and the contact
+    impedance f_e / x_s to 0.3 % at 2-6 Hz. With the default 0.35 N Coulomb friction, which the model
+    leaves out (nonlinear), the simulated drive tracks with about 1 % more gain at 1 mm amplitude and 4 %
+    at 0.2 mm (at 2-5 Hz), so the simulated critical delay lies a little below the prediction."""
+    import numpy as np
+
+    servo, _ = rig_servo_model(rig, indentation_m)
+    a, b, c, dm = (np.asarray(x, dtype=float) for x in (servo.A, servo.B, servo.C, servo.D))
+    n = a.shape[0]
+    nsub = rig.substeps
+    period = rig.control_period_s
+    # lifted state z = (x, x_p, f); input u = x_c
+    nz = n + 2
+    phi = np.zeros((n, nz))
+    phi[:, :n] = np.eye(n)  # the servo state as a map of (z, u): rows over (z, u) -> columns nz + 1
+    gam = np.zeros((n, 1))
+    force_row, force_u = None, None
+    for j in range(1, nsub + 1):
+        # references of servo period j: position x_p + (u - x_p) j / nsub, velocity (u - x_p) / T
+        w_z = np.zeros((2, nz))
+        w_u = np.zeros((2, 1))
+        w_z[0, n], w_u[0, 0] = 1.0 - j / nsub, j / nsub
+        w_z[1, n], w_u[1, 0] = -1.0 / period, 1.0 / period
+        if j == nsub:  # the force the reading reports: computed in the last servo period's forward pass
+            force_row = c[2] @ phi + dm[2] @ w_z
+            force_u = c[2] @ gam + dm[2] @ w_u
+        phi, gam = a @ phi + b @ w_z, a @ gam + b @ w_u
+    az = np.zeros((nz, nz))
+    bz = np.zeros((nz, 1))
+    az[:n] = phi
+    bz[:n] = gam
+    bz[n, 0] = 1.0  # x_p(k+1) = x_c(k)
+    az[n + 1] = force_row
+    bz[n + 1] = force_u
+    cz = np.zeros((3, nz))
+    cz[0, :n] = c[0]
+    cz[1, :n] = c[1]
+    cz[2, n + 1] = 1.0
+    # drop the parts the setpoint does not reach or the readings do not see (column modes symmetric about
+    # the knife's plane, the tissue drive): balanced truncation at 1e-8 of the largest Hankel value
+    return SampledSlave(ct.ss(az, bz, cz, np.zeros((3, 1)), period)).minimal()

@@ -17,10 +17,11 @@ def test_quick_sweep(tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) >= 20
     assert s["agreement_fraction"] >= 0.95 and s["agreement_points"] >= 8
-    # Target 5 %: met for ecoflex10; ecoflex30 misses it (about -9 %, see the module docs of
-    # haptic_env.teleop_slave.rig_slave_tracking); this bound catches regressions beyond that.
+    # Target 5 % for both phantoms: the sampled model of the drive (2 kHz), mechanics and phantom columns
+    # at the operating point (haptic_env.teleop_slave.rig_sampled_slave) against the simulated bisection
     assert abs(s["critical_delay_rel_error"]["ecoflex10"]) <= 0.05
-    assert s["critical_delay_rel_error_max"] <= 0.12
+    assert abs(s["critical_delay_rel_error"]["ecoflex30"]) <= 0.05
+    assert s["critical_delay_rel_error_max"] <= 0.05
     assert not math.isfinite(s["critical_delay_analytic_ms"]["ecoflex10"]["kf_1"])  # kf = 1: stable for any delay
     assert s["critical_delay_sim_ms"]["ecoflex10"]["kf_1"] is None
     assert s["wave_max_stable_delay_ms"] >= 1000 and s["tdpa_max_stable_delay_ms"] >= 1000

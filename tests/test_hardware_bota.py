@@ -124,11 +124,23 @@ def test_sample_period_from_sinc():
         sample_period_s(8)
 
 
-def test_driver_and_pty_emulator_round_trip():
+def wait_for(condition, timeout_s: float) -> bool:
+    """Poll `condition` every millisecond until it holds or `timeout_s` passes."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.001)
+    return bool(condition())
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp"])
+def test_driver_and_pty_emulator_round_trip(transport):
     wrench = [1.5, -2.25, 3.125, 0.0625, -0.03125, AA_FLOAT]
     offsets = [0.5, 0.25, -0.125, 0.0, 0.0, 0.0]
     with fail_on_logged_errors():
-        with BotaEmulator(lambda: wrench, timestamp_start_us=2**32 - 30_000) as emu:
+        with BotaEmulator(lambda: wrench, timestamp_start_us=2**32 - 30_000, transport=transport) as emu:
+            assert emu.port.startswith("socket://" if transport == "tcp" else "/dev/")
             with BotaSensor(emu.port) as ft:
                 info = ft.reset()
                 assert info["name"] == emu.name and info["S/N"] == emu.serial_number
@@ -156,15 +168,14 @@ def test_driver_and_pty_emulator_round_trip():
                 assert ft.parser.crc_errors - crc_before == 3
                 assert len(after) > 0
 
-                # silence: the reader sees the stream go stale, then fresh again
+                # silence: the reader sees the stream go stale, then fresh again (polled with deadlines, not
+                # fixed sleeps, so a loaded machine's scheduling delays do not decide the outcome)
                 ft.start_reader()
-                time.sleep(0.05)
-                assert not ft.is_stale(0.05)
-                emu.silence(0.25)
-                time.sleep(0.15)
-                assert ft.is_stale(0.1)
-                time.sleep(0.2)
-                assert not ft.is_stale(0.05)
+                assert wait_for(lambda: not ft.is_stale(0.05), 2.0)
+                emu.silence(1.0)
+                assert wait_for(lambda: ft.is_stale(0.1), 0.9)
+                emu.resume()
+                assert wait_for(lambda: not ft.is_stale(0.05), 2.0)
                 ft.stop_reader()
                 assert ft.reader_error is None
         assert emu._thread is None  # stopped cleanly

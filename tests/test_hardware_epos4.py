@@ -7,6 +7,7 @@ the emulator's callbacks).
 
 import contextlib
 import math
+import threading
 import time
 
 import can
@@ -15,6 +16,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from test_hardware_cia402 import NOTES_STATUSWORD
 
 from haptic_env.hardware.bus_load import bus_load_pct, can_frame_bits
+from haptic_env.hardware.canbus import FastVirtualBus
 from haptic_env.hardware.cia402 import DriveState
 from haptic_env.hardware.epos4_emulator import Epos4RigEmulator
 from haptic_env.hardware.epos4_master import (
@@ -558,3 +560,50 @@ def test_asynchronous_rpdo_applies_on_receipt():
         assert emu.sync_count == sync_before  # no SYNC was needed
         master.enable()
         assert master.cycle([800])[0].position_inc == 800
+
+
+# ---------------------------------------------------------------------------------------- lock-step plumbing
+def test_lock_step_cycle_runs_in_the_callers_thread():
+    # the emulated drives answer SYNC inside the master's send (DirectVirtualBus) and the master receives
+    # and decodes the TPDOs itself (its receive thread parked): a cycle hands nothing to another thread
+    with rig() as (emu, master):
+        master.enable()
+        seen: list[tuple[str, int]] = []
+        emu.network.subscribe(0x80, lambda *_: seen.append(("emulator SYNC", threading.get_ident())))
+        for d in master.drives:
+            d.node.tpdo[1].add_callback(lambda _m: seen.append(("master TPDO", threading.get_ident())))
+        for k in range(50):
+            for d in master.drives:
+                d.set_target(k)
+            readings = master.step()
+        assert {name for name, _ in seen} == {"emulator SYNC", "master TPDO"}
+        assert {ident for _, ident in seen} == {threading.get_ident()}
+        assert len(seen) == 50 * 3
+        assert [r.position_inc for r in readings] == [49, 49]  # the ideal plant followed the set-points
+        # between cycles the receive thread is back: an SDO transfer (answer received by it) works at once
+        t0 = time.monotonic()
+        assert master.drives[0].node.sdo[0x6064].raw == 49
+        assert time.monotonic() - t0 < 0.2
+
+
+def test_fast_virtual_bus_delivers_what_python_cans_virtual_bus_does():
+    channel = unique_channel("fastbus")
+    rx = can.Bus(interface="virtual", channel=channel)
+    plain = can.Bus(interface="virtual", channel=channel)
+    fast = FastVirtualBus(channel=channel)
+    try:
+        got = []
+        for sender in (plain, fast):
+            for msg in (can.Message(arbitration_id=0x181, data=[1, 2, 0xAA], is_extended_id=False),
+                        can.Message(arbitration_id=0x1ABCDE, data=[], is_extended_id=True, is_remote_frame=True)):
+                sender.send(msg)
+                got.append(rx.recv(1.0))
+        fields = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc", "data", "is_fd",
+                  "is_rx", "channel", "bitrate_switch", "error_state_indicator")
+        for a, b in zip(got[:2], got[2:], strict=True):
+            assert all(getattr(a, f) == getattr(b, f) for f in fields), (a, b)
+            assert b.is_rx and b.channel == channel and b.data is not got[0].data
+        assert rx.recv(0.0) is None  # one copy per receiver, none to the sender itself
+    finally:
+        for bus in (rx, plain, fast):
+            bus.shutdown()

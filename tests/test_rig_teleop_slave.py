@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,10 +23,18 @@ from controllers.teleop import (
     WaveVariableParams,
     label_stability,
 )
+from haptic_env.backend import AxisSetpoints, DriveMode
 from haptic_env.backends import make_backend
 from haptic_env.envs.base import estimator_calibration
 from haptic_env.params import RigParams
-from haptic_env.teleop_slave import RigSlave, rig_linearisation, tool_reflected_mass_kg
+from haptic_env.teleop_slave import (
+    RigSlave,
+    operating_indentation,
+    quasi_static_force_N,
+    rig_linearisation,
+    rig_sampled_slave,
+    tool_reflected_mass_kg,
+)
 
 RIG = RigParams()
 LABEL = dict(settle_s=0.3, amplitude_floor_m=0.5e-3, limit_cycle_amplitude_m=1.0e-3)
@@ -83,7 +92,79 @@ def test_linear_model_from_rig_params():
     assert tool_reflected_mass_kg(RIG) == pytest.approx(
         RIG.tool_axis.carriage_mass_kg + RIG.motor.rotor_inertia_kg_m2 / RIG.tool_axis.m_per_motor_rad**2)
     assert abs(lin.tracking.tf()(1e-6j) - 1.0) < 1e-6  # integral action: unit DC tracking
-    assert 70.0 < lin.environment.stiffness_N_per_m < 100.0
+    gx, _ = lin.sampled.frequency_response(np.array([1e-4]))
+    assert abs(gx[0] - 1.0) < 1e-4  # the sampled drive model too
+    # the sampled model's static stiffness against a second method: the slope of the posed, settled
+    # simulation's force between 2.5 and 3.5 mm (MuJoCo's full nonlinear model, no linearisation)
+    slope = (quasi_static_force_N(RIG, 0.0035) - quasi_static_force_N(RIG, 0.0025)) / 1e-3
+    k_static = float(lin.sampled.impedance(np.array([1e-4]))[0].real)
+    assert k_static == pytest.approx(slope, rel=0.02)
+    assert lin.environment.stiffness_N_per_m == pytest.approx(k_static, rel=0.01)  # 0.5 Hz match
+    assert 0.5 < lin.environment.damping_Ns_per_m < RIG.phantom.relaxation_time_s * k_static
+
+
+def test_operating_indentation_balances_hand_and_reflected_force():
+    x = operating_indentation(RIG, 200.0, 0.0055, 2.0)
+    assert 200.0 * (0.0055 - x) == pytest.approx(2.0 * quasi_static_force_N(RIG, x), rel=1e-3)
+    with pytest.raises(ValueError, match="hand_stiffness"):
+        operating_indentation(RIG, -1.0, 0.0055, 2.0)
+
+
+def sine_response(rig: RigParams, depth_m: float, freqs_hz, amp_m: float, cycles: int = 5, skip: int = 2):
+    """Simulated CSP sine of the knife in contact (SimBackend, the drive and MuJoCo as they run): complex
+    x_s / x_c and f_e / x_c at each frequency, from a least-squares fit of sine, cosine, offset and drift."""
+    be = make_backend("sim", rig)
+    be.reset(seed=0)
+    x0, dt = rig.contact_travel_m + depth_m, rig.control_period_s
+    hold = [x0 * 0.5 * (1 - math.cos(math.pi * k / 500)) for k in range(1, 501)] + [x0] * 1000
+    for x in hold:
+        be.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, x, 0.0))
+        be.read(with_truth=False)
+    out = []
+    for f in freqs_hz:
+        n = int(round((cycles + skip) / f / dt))
+        xc = x0 + amp_m * np.sin(2 * np.pi * f * dt * np.arange(n))
+        xs, fe = np.empty(n + 1), np.empty(n + 1)
+        s = be.read(with_truth=True)  # the reading before the first setpoint
+        for k in range(n + 1):
+            xs[k], fe[k] = s.encoder_counts[0] * rig.tool_axis.m_per_increment, s.truth.contact_force_N
+            if k < n:
+                be.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, float(xc[k]), 0.0))
+                s = be.read(with_truth=True)
+        k0 = int(round(skip / f / dt))
+        t = np.arange(k0, n) * dt
+        basis = np.column_stack([np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t), np.ones_like(t), t])
+
+        def phasor(y, k0=k0, n=n, basis=basis):
+            c = np.linalg.lstsq(basis, y[k0:n], rcond=None)[0]
+            return c[0] + 1j * c[1]
+
+        pc = phasor(xc)
+        out.append((phasor(xs) / pc, phasor(fe) / pc))
+        for _ in range(300):
+            be.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, x0, 0.0))
+            be.read(with_truth=False)
+    return out
+
+
+def test_sampled_rig_model_against_a_simulated_sine():
+    # second method for each piece: the simulation itself (drive at 2 kHz, MuJoCo, phantom columns) driven by
+    # a CSP sine, against the discrete model's response. Coulomb friction is the one nonlinearity the model
+    # leaves out: without it the drive tracking agrees to 0.1 %, the contact impedance to 0.3 %
+    depth, freqs = 0.003, (2.0, 6.0)
+    frictionless = replace(RIG, tool_axis=replace(RIG.tool_axis, coulomb_friction_N=0.0))
+    model = rig_sampled_slave(frictionless, depth)
+    w = 2 * np.pi * np.array(freqs)
+    gx, gf = model.frequency_response(w)
+    for (sx, sf), mx, mf in zip(sine_response(frictionless, depth, freqs, 2e-4), gx, gf, strict=True):
+        assert abs(sx / mx - 1.0) < 1e-3
+        assert abs((sf / sx) / (mf / mx) - 1.0) < 3e-3
+    assert abs(gx[1]) > 1.02  # the discrete cascade's peaking near 6 Hz, which the continuous model lacks
+    # with friction (the default rig): the drive overshoots a little more at small amplitude; 1 mm: within 2 %
+    (sx, sf), = sine_response(RIG, depth, (5.0,), 1e-3)
+    mx, mf = (v[0] for v in rig_sampled_slave(RIG, depth).frequency_response(np.array([2 * np.pi * 5.0])))
+    assert abs(sx / mx - 1.0) < 0.02
+    assert abs((sf / sx) / (mf / mx) - 1.0) < 0.01
 
 
 def _run(slave, arch, delay_ms, duration_s=4.5):
@@ -95,13 +176,15 @@ def _run(slave, arch, delay_ms, duration_s=4.5):
 
 
 def test_critical_delay_analytic_vs_simulated_loop(slave):
-    lin = rig_linearisation(RIG)
+    # the sampled model at the loop's operating point (hand balance at kf = 2, intended depth 5.5 mm)
+    depth = operating_indentation(RIG, HandImpedance().stiffness_N_per_m, 0.018 - RIG.contact_travel_m, 2.0)
+    lin = rig_linearisation(RIG, indentation_m=depth)
     model = linear_model(PositionForceParams(2.0), MasterDeviceParams.touch("depth"), HandImpedance(),
-                         lin.environment, lin.tracking)
+                         lin.environment, lin.tracking, sampled_slave=lin.sampled)
     t_star_ms = sampled_margins(model, 1e-3).critical_delay_s * 1e3
     assert 20.0 < t_star_ms < 80.0
-    assert _run(slave, PositionForceParams(2.0), int(math.floor(0.9 * t_star_ms))).stable
-    assert not _run(slave, PositionForceParams(2.0), int(math.ceil(1.1 * t_star_ms))).stable
+    assert _run(slave, PositionForceParams(2.0), int(math.floor(0.94 * t_star_ms))).stable
+    assert not _run(slave, PositionForceParams(2.0), int(math.ceil(1.06 * t_star_ms))).stable
     # beyond T*, the passivity-based architectures stay stable where P-F does not
     far = int(3 * t_star_ms)
     assert not _run(slave, PositionForceParams(2.0), far).stable

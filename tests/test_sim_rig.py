@@ -1,5 +1,6 @@
 """The simulated rig: models compile and step without MuJoCo warnings; seeding; limits; physics checks."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -158,3 +159,99 @@ def test_inclusion_makes_the_phantom_stiffer_where_it_is():
             s = b.read()
         forces.append(s.truth.contact_force_N)
     assert forces[1] > 1.5 * forces[0]
+
+
+def _composed_servo(drive, counts, speed):
+    """AxisDrive.servo written the plain way (no written-out CSP reference): the second method."""
+    drive.time += drive.dt_s
+    angle = counts * drive.rad_per_inc
+    v_est = drive.observer.update(angle)
+    pos_ref, vel_ref, acc_ref = drive._reference()
+    drive.position_ref_rad, drive.velocity_ref_rad_s = pos_ref, vel_ref
+    i_ref = drive.cascade.update(v_est, position_meas=angle, position_ref=pos_ref, velocity_ref=vel_ref,
+                                 acceleration_ref=acc_ref)
+    following = abs(drive.cascade.position_error)
+    drive.max_following_error_rad = max(drive.max_following_error_rad, following)
+    if following > drive.params.following_error_window_inc * drive.rad_per_inc and drive.quick_stop_from is None:
+        drive.quick_stop(0x8611)
+    return drive.motor.torque_constant_Nm_A * drive.current_loop.update(i_ref, speed)
+
+
+def test_servo_fast_path_equals_the_composed_blocks():
+    """The drive's per-period path (CSP reference written out, positional calls) gives bit-identical
+    torques to the composition of the reference generator, cascade and current loop."""
+    from haptic_env.sim.drive import AxisDrive
+
+    rig = RigParams()
+    a, b = (AxisDrive(rig.tool_axis, rig.motor, rig.drive, rig.physics_timestep_s, 1e-6) for _ in range(2))
+    rng = np.random.default_rng(3)
+    counts, n_diff = 0, 0
+    for k in range(400):
+        if k % 2 == 0:  # a CSP set-point per control period: a random walk around 10 mm
+            target = 0.01 + 0.002 * np.sin(k / 40) + rng.normal(0, 1e-5)
+            a.command_cyclic_position(target, rig.control_period_s)
+            b.command_cyclic_position(target, rig.control_period_s)
+        counts = round(b.position_ref_rad / b.rad_per_inc) + int(rng.integers(-40, 40))
+        speed = float(rng.normal(0, 5.0))
+        n_diff += a.servo(counts, speed) != _composed_servo(b, counts, speed)
+        assert a.status_values() == (b.fault, b.following_error_m, b.position_ref_m, b.target_reached)
+    assert n_diff == 0 and a.max_following_error_rad == b.max_following_error_rad > 0  # CSP and quick stop both ran
+
+
+def test_sensor_models_equal_their_formulas():
+    """F/T: saturate(C w + b + n) with the over-range flag; current read-out: round(1e3 i + n) in whole
+    mA steps (np.round), both with the noise the models draw."""
+    from haptic_env.sim.sensors import FT_STATUS_OVERRANGE, CurrentReadout, FTSensorModel
+
+    rig = RigParams()
+    ft = FTSensorModel(rig.ft_sensor)
+    ft.reset(np.random.default_rng(5))
+    rng = np.random.default_rng(6)
+    bias = ft.bias.copy()
+    for _ in range(300):
+        w = rng.normal(0, 30.0, 6) * np.array([1, 1, 1, 0.02, 0.02, 0.02])
+        out = ft.sample(w).copy()
+        k = ft._k - 1  # the noise row this sample used
+        bias = bias + ft._drift[k]
+        raw = ft.crosstalk @ w + bias + ft._noise[k]
+        np.testing.assert_array_equal(out, np.clip(raw, -ft.range, ft.range))
+        assert bool(ft.last_status & FT_STATUS_OVERRANGE) == bool((np.abs(raw) > ft.range).any())
+    cr = CurrentReadout(rig.drive)
+    cr.reset(np.random.default_rng(7))
+    noise = np.random.default_rng(7).normal(0.0, cr.noise_mA, size=(1024, 2))
+    for k in range(300):
+        i = rng.normal(0, 2.0, 2)
+        want = np.round((i * 1e3 + noise[k]) / cr.resolution_mA) * cr.resolution_mA
+        np.testing.assert_array_equal(cr.measure(float(i[0]), float(i[1])), want)
+
+
+def test_read_keeps_time_and_truth_consistent_with_mujoco():
+    """The per-step path mirrors MjData.time in a float (for the F/T sensor's clock) and reads cached views
+    of MjData's arrays: after each read no F/T sample due by MuJoCo's time is left untaken and none was
+    taken early, and the truth matches MjData read directly (contact force: summed the plain way)."""
+    rig = RigParams()
+    b = SimBackend(rig)
+    b.reset(seed=2)
+    d = b.data
+    n_fresh = 0
+    for k in range(1600):
+        b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, min(0.03, k * 2e-5), 0.0))
+        s = b.read()
+        assert s.t_s == d.time and b.ft.next_sample_s > d.time
+        if s.wrench_fresh:
+            n_fresh += 1
+            assert d.time - rig.control_period_s < s.wrench_t_s <= d.time
+    assert n_fresh == b.ft.n_samples
+    rm = b._rm
+    assert s.truth.axis_position_m[0] == d.qpos[rm.tool_qpos]
+    assert s.truth.contact_force_N > 1.0
+    buf, total = np.zeros(6), 0.0
+    for i in range(d.ncon):  # the knife's contact force summed the plain way
+        c = d.contact[i]
+        if rm.knife_geom in (c.geom1, c.geom2):
+            mujoco.mj_contactForce(b.model, d, i, buf)
+            fx = (c.frame.reshape(3, 3).T @ buf[:3])[0]
+            total -= fx if c.geom2 == rm.knife_geom else -fx
+    assert s.truth.contact_force_N == pytest.approx(total, rel=1e-12)
+    assert s.truth.deformation_pct == pytest.approx(
+        100 * np.sum(d.qpos[rm.column_qpos]) * rig.phantom.column_pitch_m / b._reference_loss_m2, rel=1e-12)

@@ -77,3 +77,31 @@ def test_grid_outcomes_match_the_sampled_gain_boundary():
     assert margin.sum() >= 6
     np.testing.assert_array_equal(grid.stable[margin], predicted[margin])
     assert len(seen) == gains.size * delays.size and grid.stable.shape == (3, 3)
+
+
+def _record(x: np.ndarray, hold: float, dt: float = 1e-3) -> TeleopRecord:
+    t = np.arange(x.size) * dt
+    z = np.zeros((t.size, 1))
+    return TeleopRecord(dt, t, z, x[:, None], z, z, z, z, z, z, z, z, np.ones(t.size, bool), z, z, hold)
+
+
+def test_one_late_aperiodic_excursion_is_not_envelope_growth():
+    # the TDPA case of the delay sweep (ecoflex30, kf = 1, 0 ms): a slow creep, then once the passivity
+    # observer lets the stored energy out, one 0.9 mm step back and a settling recovery; no oscillation
+    dt, hold = 1e-3, 1.2
+    t = np.arange(int(4.5 / dt)) * dt
+    x = 0.0163 + 0.0005 * (1 - np.exp(-np.maximum(t - hold, 0) / 1.0))
+    tau = np.maximum(t - 4.30, 0.0)
+    x -= 0.0009 * (tau / 0.05) * np.exp(1 - tau / 0.05) * (t > 4.30)  # down and back, one swing
+    v = label_stability(_record(x, hold), settle_s=0.3, amplitude_floor_m=0.5e-3, limit_cycle_amplitude_m=1e-3)
+    assert v.growth_ratio > 1 and v.late_peak_m > 0.5e-3  # the old criterion's inputs: "grew"
+    assert v.stable and "aperiodic" in v.reason
+    # still departing at the end of the run: a divergence, unstable
+    y = 0.0163 + 0.0008 * np.maximum(t - 4.2, 0) / 0.3
+    w = label_stability(_record(y, hold), settle_s=0.3, amplitude_floor_m=0.5e-3, limit_cycle_amplitude_m=1e-3)
+    assert not w.stable and "departing" in w.reason
+    # a growing oscillation stays unstable whatever its start
+    z = 0.0163 + 0.0003 * np.exp(0.5 * np.maximum(t - hold, 0)) * np.sin(2 * np.pi * 6 * t)
+    assert not label_stability(_record(z, hold), settle_s=0.3, amplitude_floor_m=0.5e-3).stable
+    with pytest.raises(ValueError, match="min_half_cycles"):
+        label_stability(_record(z, hold), min_half_cycles=0)

@@ -20,6 +20,7 @@ from controllers.stability.margins import (
 )
 from controllers.stability.models import (
     LinearEnvironment,
+    SampledSlave,
     SlaveTracking,
     TeleopLinearModel,
     linear_model,
@@ -43,6 +44,7 @@ __all__ = [
     "LinearEnvironment",
     "NyquistResult",
     "SampledMargins",
+    "SampledSlave",
     "SlaveTracking",
     "TeleopLinearModel",
     "critical_gain",

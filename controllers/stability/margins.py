@@ -108,12 +108,19 @@ class _Loop:
         self.d = float(np.asarray(ss.D, dtype=float).reshape(-1)[0])
         self.n = self.a.shape[0]
         self.poles = np.linalg.eigvals(self.a) if self.n else np.zeros(0, dtype=complex)
+        # Modal form for fast evaluation of large loops (e.g. a slave model with tens of states on a
+        # 50,000-point grid): L(s) = D + sum_i r_i / (s - p_i). Used only where the eigenvectors are well
+        # conditioned and it reproduces the direct solve at the first points asked for; a defective A
+        # (e.g. the ideal slave's delay chain) keeps the direct solve.
+        self._modal: tuple[np.ndarray, np.ndarray] | None = None
+        self._modal_checked = False
+        if self.n >= 12:
+            lam, v = np.linalg.eig(self.a)
+            if np.linalg.cond(v) < 1e8:
+                self._modal = (lam, (self.c @ v)[0] * np.linalg.solve(v, self.b)[:, 0])
 
-    def __call__(self, s: np.ndarray) -> np.ndarray:
-        s = np.atleast_1d(np.asarray(s, dtype=complex))
+    def _direct(self, s: np.ndarray) -> np.ndarray:
         out = np.full(s.shape, self.d, dtype=complex)
-        if self.n == 0:
-            return out
         eye = np.eye(self.n)
         for i in range(0, s.size, 8192):
             chunk = s[i : i + 8192]
@@ -121,6 +128,27 @@ class _Loop:
             x = np.linalg.solve(m, np.broadcast_to(self.b, (chunk.size, self.n, 1)))
             out[i : i + 8192] += (self.c @ x)[:, 0, 0]
         return out
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        s = np.atleast_1d(np.asarray(s, dtype=complex))
+        out = np.full(s.shape, self.d, dtype=complex)
+        if self.n == 0:
+            return out
+        if self._modal is not None:
+            lam, r = self._modal
+            if not self._modal_checked:
+                probe = s[np.linspace(0, s.size - 1, min(s.size, 16)).astype(int)]
+                ref = self._direct(probe)
+                fast = self.d + (1.0 / (probe[:, None] - lam[None, :])) @ r
+                self._modal_checked = True
+                if not np.all(np.abs(fast - ref) <= 1e-9 * np.maximum(np.abs(ref), 1.0)):
+                    self._modal = None
+            if self._modal is not None:
+                for i in range(0, s.size, 8192):
+                    chunk = s[i : i + 8192]
+                    out[i : i + 8192] += (1.0 / (chunk[:, None] - lam[None, :])) @ r
+                return out
+        return self._direct(s)
 
     def closed_loop_poles(self, gain: float = 1.0) -> np.ndarray:
         """Poles of 1 + g L = 0 (unity negative feedback)."""

@@ -205,6 +205,114 @@ class SlaveTracking:
 
 
 @dataclass(frozen=True)
+class SampledSlave:
+    """Slave and tissue together as one sampled block at the loop period: setpoint -> readings.
+
+    ``system`` is a discrete ``control.StateSpace`` (``dt`` = the loop period) with one input, the
+    setpoint x_c(k) sent at step k, and three outputs, the reading of time k: slave position x_s (m),
+    velocity v_s (m/s) and tissue force f_e (N, + resists insertion), all deviations from an operating
+    point. No direct feedthrough: the reading of time k depends on setpoints up to k-1, so the block
+    carries the slave's own step (the ideal slave of :meth:`SlaveTracking.block` is the special case
+    x_s(k) = x_c(k-1)). Used by the sampled loop (``loop_discrete_ss``) in place of the slave tracking
+    and the tissue blocks, when a model of the real slave's sampled dynamics exists (e.g. the rig's drive
+    at its servo rate lifted to the loop period, ``haptic_env.teleop_slave.rig_sampled_slave``).
+    """
+
+    system: ct.StateSpace
+
+    def __post_init__(self) -> None:
+        g = self.system
+        if not isinstance(g, ct.StateSpace) or not g.isdtime(strict=True):
+            raise TypeError(f"SampledSlave: system must be a discrete-time StateSpace, got {g!r}")
+        if g.ninputs != 1 or g.noutputs != 3:
+            raise ValueError(
+                f"SampledSlave: system needs 1 input (x_c) and 3 outputs (x_s, v_s, f_e), got {g.ninputs} and "
+                f"{g.noutputs}"
+            )
+        if np.any(np.asarray(g.D) != 0.0):
+            raise ValueError("SampledSlave: system must have no direct feedthrough (D = 0)")
+
+    @property
+    def dt_s(self) -> float:
+        return float(self.system.dt)
+
+    def block(self) -> _Block:
+        g = self.system
+        return _Block(
+            np.asarray(g.A, dtype=float),
+            np.asarray(g.B, dtype=float),
+            np.asarray(g.C, dtype=float),
+            np.zeros((3, 1)),
+            ["xc"],
+            ["xs", "vs", "fe"],
+        )
+
+    def frequency_response(self, omega_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_s / x_c, f_e / x_c) at z = exp(j w dt) for frequencies ``omega_rad_s`` (rad/s)."""
+        w = np.atleast_1d(np.asarray(omega_rad_s, dtype=float))
+        g = self.system
+        a, b, c = (np.asarray(x, dtype=float) for x in (g.A, g.B, g.C))
+        z = np.exp(1j * w * self.dt_s)
+        eye = np.eye(a.shape[0])
+        out = np.array([c @ np.linalg.solve(zi * eye - a, b) for zi in z])[:, :, 0]
+        return out[:, 0], out[:, 2]
+
+    def impedance(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """Tissue force over slave position read at the same step, f_e / x_s (N/m, complex)."""
+        gx, gf = self.frequency_response(omega_rad_s)
+        return gf / gx
+
+    def minimal(self, rel_tol: float = 1e-8, n_grid: int = 2000) -> SampledSlave:
+        """Balanced truncation (square-root method, discrete Gramians by ``scipy.linalg``) that drops the
+        states whose Hankel singular values are below ``rel_tol`` x the largest: the uncontrollable or
+        unobservable parts of a model built from physical blocks (e.g. column modes the knife does not
+        excite). Outputs are scaled by their peak gain on ``n_grid`` frequencies first; the dropped part
+        bounds the scaled error by 2 x the sum of the dropped singular values. Needs a stable system.
+        Written here because python-control's ``balred`` and ``minreal`` for state space need slycot."""
+        from scipy.linalg import solve_discrete_lyapunov
+
+        g = self.system
+        a, b, c = (np.asarray(x, dtype=float) for x in (g.A, g.B, g.C))
+        if np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
+            raise ValueError("SampledSlave.minimal: the system must be stable")
+        z = np.exp(1j * np.linspace(1e-3, np.pi, n_grid))
+        eye = np.eye(a.shape[0])
+        resp = np.abs(np.array([c @ np.linalg.solve(zi * eye - a, b) for zi in z])[:, :, 0])
+        scale = np.maximum(resp.max(axis=0), 1e-300)
+        cs = c / scale[:, None]
+        p = solve_discrete_lyapunov(a, b @ b.T)
+        q = solve_discrete_lyapunov(a.T, cs.T @ cs)
+
+        def root(m: np.ndarray) -> np.ndarray:
+            e, v = np.linalg.eigh(0.5 * (m + m.T))
+            return v * np.sqrt(np.clip(e, 0.0, None))
+
+        lp, lq = root(p), root(q)
+        u, sv, vt = np.linalg.svd(lq.T @ lp)
+        r = int(np.sum(sv > rel_tol * sv[0]))
+        s_half = 1.0 / np.sqrt(sv[:r])
+        t = lp @ vt[:r].T * s_half
+        ti = (s_half[:, None] * u[:, :r].T) @ lq.T
+        return SampledSlave(ct.ss(ti @ a @ t, ti @ b, c @ t, np.zeros((3, 1)), self.dt_s))
+
+    def with_force_filter(self, h: ct.TransferFunction) -> SampledSlave:
+        """The same slave with its force reading passed through ``h`` (a strictly proper TF; a continuous
+        one is discretised by zero-order hold at the loop period), e.g. a force estimator's lag."""
+        hd = h if h.isdtime(strict=True) else ct.sample_system(h, self.dt_s, "zoh")
+        hs = ct.ss(hd)
+        if abs(float(hs.dt) - self.dt_s) > 1e-12 * self.dt_s or np.any(np.asarray(hs.D) != 0.0):
+            raise ValueError("SampledSlave.with_force_filter: h must be strictly proper at the loop period")
+        g = self.system
+        a, b, c = (np.asarray(x, dtype=float) for x in (g.A, g.B, g.C))
+        ah, bh, ch = (np.asarray(x, dtype=float) for x in (hs.A, hs.B, hs.C))
+        n, nh = a.shape[0], ah.shape[0]
+        a2 = np.block([[a, np.zeros((n, nh))], [bh @ c[2:3, :], ah]])
+        b2 = np.vstack([b, np.zeros((nh, 1))])
+        c2 = np.vstack([np.hstack([c[:2, :], np.zeros((2, nh))]), np.hstack([np.zeros((1, n)), ch])])
+        return SampledSlave(ct.ss(a2, b2, c2, np.zeros((3, 1)), self.dt_s))
+
+
+@dataclass(frozen=True)
 class _Block:
     """A linear block x' = A x + B u, y = C x + D u with named inputs and outputs."""
 
@@ -317,6 +425,8 @@ class TeleopLinearModel:
         forward_delay_s, backward_delay_s: one-way delays T1, T2 (s).
         coefficients: four-channel gains (P-P, P-F and 4-channel), or None.
         wave_impedance_Ns_per_m: b for wave variables, or None.
+        sampled_slave: slave and tissue as one sampled block, used by the sampled loop at its period
+            instead of ``slave`` and ``environment`` (which the continuous analyses keep using), or None.
     """
 
     architecture: str
@@ -329,6 +439,7 @@ class TeleopLinearModel:
     backward_delay_s: float
     coefficients: _FourChannelCoeffs | None = None
     wave_impedance_Ns_per_m: float | None = None
+    sampled_slave: SampledSlave | None = None
 
     @property
     def round_trip_delay_s(self) -> float:
@@ -357,6 +468,11 @@ class TeleopLinearModel:
         a, bm = self._master_ss()
         if dt_s is not None:
             a, bm = _zoh(a, bm, dt_s)
+        sampled = self.sampled_slave if dt_s is not None else None
+        if sampled is not None and abs(sampled.dt_s - dt_s) > 1e-12 * dt_s:
+            raise ValueError(
+                f"TeleopLinearModel: the sampled slave has dt = {sampled.dt_s!r} s, the loop dt_s = {dt_s!r} s"
+            )
         blocks = [
             _Block(a, bm, np.eye(2), np.zeros((2, 1)), ["F"], ["xm", "vm"]),
             _static(
@@ -364,9 +480,10 @@ class TeleopLinearModel:
                 ["r", "xm", "vm"],
                 ["F", "fhm"],
             ),
-            _static([[ke, be]], ["xs", "vs"], ["fe"]),
             _static([[c.c4 * c.kp, c.c4 * c.kd, -c.c2]], ["xs", "vs", "fe"], ["r_out"]),
         ]
+        if sampled is None:
+            blocks.insert(2, _static([[ke, be]], ["xs", "vs"], ["fe"]))
         admittance = c.c3 != 0.0 or c.c5 != 0.0
         continuous = dt_s is None
         if admittance:
@@ -409,7 +526,7 @@ class TeleopLinearModel:
                 [0.0, c.c3, -c.c5] + ([0.0] if admittance else []),
             ]
             blocks.append(_static(d, ins, ["xc", "ua"]))
-        blocks.append(self.slave.block(dt_s))
+        blocks.append(self.slave.block(dt_s) if sampled is None else sampled.block())
         return blocks
 
     def loop_ss(self) -> ct.StateSpace:
@@ -470,6 +587,7 @@ def linear_model(
     slave: SlaveTracking | ct.TransferFunction | float | None = None,
     forward_delay_s: float | ChannelParams = 0.0,
     backward_delay_s: float | ChannelParams = 0.0,
+    sampled_slave: SampledSlave | None = None,
 ) -> TeleopLinearModel:
     """Linear model of one axis from the parameter objects the loop uses.
 
@@ -482,6 +600,8 @@ def linear_model(
             or None for the ideal slave.
         forward_delay_s, backward_delay_s: one-way delays (s), or the ChannelParams (nominal delay;
             jitter and loss are not linear).
+        sampled_slave: optional sampled model of slave and tissue together for the sampled loop
+            (:class:`SampledSlave`); ``slave`` and ``environment`` remain the continuous model.
     """
     if isinstance(architecture, TimeDomainPassivityParams):
         raise TypeError(
@@ -492,6 +612,8 @@ def linear_model(
         raise TypeError(f"linear_model: master must be MasterDeviceParams, got {type(master).__name__}")
     if not isinstance(hand, HandImpedance):
         raise TypeError(f"linear_model: hand must be HandImpedance, got {type(hand).__name__}")
+    if sampled_slave is not None and not isinstance(sampled_slave, SampledSlave):
+        raise TypeError(f"linear_model: sampled_slave must be SampledSlave, got {type(sampled_slave).__name__}")
     env = environment if isinstance(environment, LinearEnvironment) else LinearEnvironment(float(environment))
     if slave is None:
         tracking = SlaveTracking.ideal()
@@ -511,6 +633,7 @@ def linear_model(
         slave=tracking,
         forward_delay_s=t1,
         backward_delay_s=t2,
+        sampled_slave=sampled_slave,
     )
     if isinstance(architecture, PositionForceParams):
         coeffs = _FourChannelCoeffs(0.0, 0.0, 1.0, architecture.force_gain, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

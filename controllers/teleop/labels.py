@@ -12,8 +12,18 @@ Definition used throughout the project (document it with any result that uses it
   envelope of a stable loop shrinks (ratio < 1), that of an unstable loop grows (ratio > 1).
 * The run is labelled UNSTABLE if the ratio exceeds ``growth_threshold`` (default 1) while the late
   peak exceeds ``amplitude_floor_m`` (so rounding noise around a settled equilibrium is not
-  "growth"), or if any value is not finite, or if the late peak exceeds ``limit_cycle_amplitude_m``
-  when given (a saturated, non-growing oscillation is still unstable).
+  "growth") and the late window holds an oscillation, or if any value is not finite, or if the late
+  peak exceeds ``limit_cycle_amplitude_m`` when given (a saturated, non-growing oscillation is still
+  unstable).
+* "Holds an oscillation": the deviation from the reference changes sign at least ``min_half_cycles``
+  times (default 3, one and a half cycles) in the late window, counted with a hysteresis of a quarter
+  of the late peak so that noise riding on a drift does not count. A late excursion with fewer sign
+  changes is aperiodic: a one-off transient, e.g. time-domain passivity control releasing energy
+  stored in the viscoelastic phantom once its observer allows it (the master steps back by under
+  1 mm and settles; nothing recurs). It is compared by its peak only if it is still departing at the
+  end of the run (the late peak in the last 5 % of the window: a slow divergence, or an oscillation
+  slower than the window); otherwise the run is stable ("aperiodic transient"). An oscillation's
+  envelope is what "growth" measures; a single excursion has no envelope to grow.
 * ``energy_injected_J`` = growth of the network energy (actuator work on the handle plus slave work
   on the environment) between t0 and the end: the energy the teleoperator (controllers + channel)
   generated after hold. It is reported, not used for the label: a delayed force-reflecting loop can
@@ -57,6 +67,7 @@ def label_stability(
     amplitude_floor_m: float = 1e-6,
     limit_cycle_amplitude_m: float | None = None,
     signal: str = "master_position",
+    min_half_cycles: int = 3,
 ) -> StabilityVerdict:
     """Label a run stable or unstable from its master position after hold (see module docs).
 
@@ -70,12 +81,15 @@ def label_stability(
         amplitude_floor_m: late peak below which the run counts as settled whatever the ratio (m).
         limit_cycle_amplitude_m: late peak above which the run is unstable whatever the ratio (m).
         signal: "master_position" (default) or "slave_position": which trajectory is judged.
+        min_half_cycles: sign changes of the late deviation that make it an oscillation (see module docs).
     """
     if not 0 <= axis < record.x_m_m.shape[1]:
         raise ValueError(f"label_stability: axis = {axis!r} outside 0..{record.x_m_m.shape[1] - 1}")
     require_nonnegative("label_stability", "settle_s", settle_s)
     require_positive("label_stability", "growth_threshold", growth_threshold)
     require_nonnegative("label_stability", "amplitude_floor_m", amplitude_floor_m)
+    if not (isinstance(min_half_cycles, int) and min_half_cycles >= 1):
+        raise ValueError(f"label_stability: min_half_cycles must be a positive integer, got {min_half_cycles!r}")
     signals = {"master_position": record.x_m_m, "slave_position": record.x_s_m}
     if signal not in signals:
         raise ValueError(f"label_stability: signal must be one of {sorted(signals)}, got {signal!r}")
@@ -149,9 +163,35 @@ def label_stability(
             f"settled: late peak {late_peak:.3g} m below the floor",
         )
     if ratio > growth_threshold:
+        half_cycles = _sign_changes(x[late] - ref, 0.25 * late_peak)
+        if half_cycles >= min_half_cycles:
+            return StabilityVerdict(
+                False, ratio, rate, early_peak, late_peak, ref, e_inj, f"envelope grew x{ratio:.3g}"
+            )
+        late_dev = dev[late]
+        if int(np.argmax(late_dev)) >= int(0.95 * late_dev.size):
+            return StabilityVerdict(
+                False, ratio, rate, early_peak, late_peak, ref, e_inj,
+                f"aperiodic excursion x{ratio:.3g} still departing at the end",
+            )
         return StabilityVerdict(
-            False, ratio, rate, early_peak, late_peak, ref, e_inj, f"envelope grew x{ratio:.3g}"
+            True, ratio, rate, early_peak, late_peak, ref, e_inj,
+            f"aperiodic transient x{ratio:.3g} ({half_cycles} sign changes), turned back",
         )
     return StabilityVerdict(
         True, ratio, rate, early_peak, late_peak, ref, e_inj, f"envelope shrank x{ratio:.3g}"
     )
+
+
+def _sign_changes(dev: np.ndarray, hysteresis: float) -> int:
+    """Sign changes of ``dev`` with a hysteresis band of +-``hysteresis`` (a Schmitt trigger)."""
+    state = 0
+    changes = 0
+    for v in dev:
+        if v > hysteresis and state <= 0:
+            changes += state != 0
+            state = 1
+        elif v < -hysteresis and state >= 0:
+            changes += state != 0
+            state = -1
+    return int(changes)

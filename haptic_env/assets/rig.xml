@@ -84,5 +84,8 @@
   <sensor>
     <force name="ft_force" site="ft_site"/>
     <torque name="ft_torque" site="ft_site"/>
+    <!-- ground truth: the number of the knife's contacts and their net force, first component = world x
+         (bit-identical to summing mj_contactForce over them, RigModel.knife_contact_force; one read per step) -->
+    <contact name="knife_contact" geom1="knife_edge" data="found force" reduce="netforce"/>
   </sensor>
 </mujoco>

@@ -23,10 +23,13 @@ back; an NMT reset if that fails), also after an exception.
 Without a config file the backend runs the emulated rig (`config.EMULATED_RIG_TOML`): the EPOS4 emulator
 driving `SimRigPlant` (the MuJoCo rig), the Bota emulator fed by the simulated sensor, the camera rendered
 by the simulation, all on a unique virtual CAN channel and clocked by SYNC, so a run is deterministic and
-every watchdog acts in simulated time. On a real bus, 1 ms SYNC at 1 Mbit/s is 55.5 % bus load in the
-worst case of bit stuffing (`bus_load_pct`), but it needs a host that answers every SYNC within a
-millisecond (a real-time kernel, or the drive's own profile); on an ordinary host use 5-10 ms (Maxon's own
-examples use 10 ms), and measure with `cycle_stats()`.
+every watchdog acts in simulated time. A cycle runs in the caller's thread (`canbus`): the emulated drives
+answer the SYNC inside the master's send, the loop receives the TPDOs itself, and the F/T frames come over
+a loopback TCP port (pyserial `socket://`) that the same `BotaSensor` driver reads.
+On a real bus, 1 ms SYNC at 1 Mbit/s is 55.5 % bus load in the worst case of bit stuffing (`bus_load_pct`),
+but it needs a host that answers every SYNC within a millisecond (a real-time kernel, or the drive's own
+profile); on an ordinary host use 5-10 ms (Maxon's own examples use 10 ms), and measure with
+`cycle_stats()`.
 
 Every run records into `record_dir` (see `recording`): the CAN traffic (can.asc), the F/T frames, the
 samples, run.json. `ReplayBackend(record_dir)` decodes them with the same code and yields the same Samples.
@@ -221,6 +224,7 @@ class SampleAssembler:
         self.home = [int(h) for h in home_offset_inc]
         self.ft_time = ft_time  # "sensor": frame stamps are run time (emulator); "host": aligned at first frame
         self.m_per_inc = np.array([rig.tool_axis.m_per_increment, rig.tissue_axis.m_per_increment])
+        self._m_per_inc = (float(self.m_per_inc[0]), float(self.m_per_inc[1]))
 
     def start(self, cycle0: CycleData) -> Sample:
         self.cycle0 = cycle0.cycle
@@ -231,7 +235,7 @@ class SampleAssembler:
         self.fault: list[int | None] = [None, None]
         self._track_faults(cycle0)
         counts = self.counts(cycle0)
-        self.prev_counts = counts
+        self.prev_counts = (int(counts[0]), int(counts[1]))
         return self._sample(cycle0, counts, [], [float(c) * m for c, m in zip(counts, self.m_per_inc, strict=True)],
                             [True, True], None, None)
 
@@ -268,31 +272,45 @@ class SampleAssembler:
                     self.ft_offset_s = t - t_frame
                 t_frame += self.ft_offset_s
             self.wrench_t_s = t_frame
-        pos = counts.astype(float) * self.m_per_inc
-        velocity = (counts - self.prev_counts).astype(float) * self.m_per_inc / self.period_s
-        self.prev_counts = counts
-        states = []
-        for sw in c.statuswords:
-            try:
-                states.append(decode_statusword(sw).value)
-            except ValueError:
-                states.append("UNKNOWN")
+        # per axis in plain floats: numpy's per-call overhead on 2-element arrays was a visible share of a cycle
+        m0, m1 = self._m_per_inc
+        c0, c1 = int(counts[0]), int(counts[1])
+        p0, p1 = self.prev_counts
+        pos0, pos1 = float(c0) * m0, float(c1) * m1
+        self.prev_counts = (c0, c1)
+        states = [_state_name(sw) for sw in c.statuswords]
         status = {
             "fault": list(self.fault),
-            "following_error_m": [ref_m[k] - pos[k] for k in range(2)],
+            "following_error_m": [ref_m[0] - pos0, ref_m[1] - pos1],
             "position_ref_m": list(ref_m),
             "target_reached": list(reached),
             "ft_status": self.ft_status,
             "statusword": list(c.statuswords),
             "drive_state": states,
-            "velocity_m_s": [float(v) for v in velocity],
+            "velocity_m_s": [float(c0 - p0) * m0 / self.period_s, float(c1 - p1) * m1 / self.period_s],
             "ft_frames": len(frames),
             "cycle": c.cycle,
         }
-        currents = np.array([c.current_mA(k) for k in range(2)], dtype=float)
+        currents = np.array([c.current_mA(0), c.current_mA(1)], dtype=float)
         return Sample(t_s=t, encoder_counts=counts, motor_current_mA=currents, wrench=self.wrench.copy(),
                       wrench_t_s=float(self.wrench_t_s), wrench_fresh=bool(frames), image=image, truth=truth,
                       status=status)
+
+
+_STATE_NAMES: dict[int, str] = {}
+
+
+def _state_name(statusword: int) -> str:
+    """decode_statusword(sw).value, or "UNKNOWN", memoised (two statuswords per cycle, few distinct values)."""
+    name = _STATE_NAMES.get(statusword)
+    if name is None:
+        try:
+            name = decode_statusword(statusword).value
+        except ValueError:
+            name = "UNKNOWN"
+        if len(_STATE_NAMES) < 4096:
+            _STATE_NAMES[statusword] = name
+    return name
 
 
 def sample_row(s: Sample, force_N: float) -> list[Any]:
@@ -314,7 +332,8 @@ class EmulatedRig:
         from .epos4_emulator import Epos4RigEmulator
         from .sim_plant import SimRigPlant
 
-        self.ft = BotaEmulator(frame_clock="external", sinc_length=config.ft_sensor.sinc_length,
+        # TCP loopback rather than a pty: a pty write wakes a kernel worker each frame (see bota_emulator)
+        self.ft = BotaEmulator(frame_clock="external", transport="tcp", sinc_length=config.ft_sensor.sinc_length,
                                range_N=rig.ft_sensor.force_range_N, range_Nm=rig.ft_sensor.torque_range_Nm).start()
         self.plant = SimRigPlant(rig, seed=seed, ft=self.ft)
         self.emulator = Epos4RigEmulator(str(config.can.channel), config.node_ids, self.plant,
@@ -528,6 +547,8 @@ class CanBackend(Backend):
         if self._stop is not None:
             raise RigSafetyStop(f"the rig was stopped: {self._stop.cause}; reset() to continue")
         w0 = time.perf_counter()
+        if self.rig_emulator is not None:
+            self.rig_emulator.plant.with_truth = self.emulated_truth and with_truth
         inc, ref_m, reached = self.motion.step(self._t)
         home = self.assembler.home
         for k, d in enumerate(self.master.drives):
@@ -536,7 +557,7 @@ class CanBackend(Backend):
         data: CycleData | None = None
         while data is None:
             try:
-                self.master.step(send_rpdo=not self._skip_rpdo, timeout_s=cfg.cycle_timeout_s)
+                self.master.step(send_rpdo=not self._skip_rpdo, timeout_s=cfg.cycle_timeout_s, readings=False)
                 data = self.decoder.get(self.decoder.last_complete)
                 self._watch.missed = 0
             except LockStepTimeout as exc:

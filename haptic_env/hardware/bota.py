@@ -15,6 +15,7 @@ Sample period = sinc x 19.53125 us (sinc 64: 1.25 ms, 800 Hz). The sinc range ac
 
 from __future__ import annotations
 
+import binascii
 import enum
 import math
 import re
@@ -38,27 +39,17 @@ BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 230400: 3, 460800: 4}
 SINC_RANGE = (64, 4096)
 
 
-# Hand-written: CRC-16/X-25 is 8 lines with a table, not worth a dependency (binascii.crc_hqx is the
-# non-reflected XMODEM variant; the `crc` package Bota's example uses is not in our environment).
-def _make_crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1  # 0x8408 = 0x1021 reflected
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _make_crc_table()
+# CRC-16/X-25 is the reflected form of CRC-CCITT: binascii.crc_hqx (the non-reflected XMODEM form, in C)
+# over the bit-reversed bytes, bit-reversed back, gives it (reflect(CRC(reflect(data), reflect(init)))),
+# five times faster than a table loop in Python, and two are computed per frame (sender and parser). The
+# `crc` package Bota's example uses is not in our environment.
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 
 
 def crc16_x25(data: bytes | bytearray | memoryview) -> int:
     """CRC-16/X-25: poly 0x1021 reflected, init 0xFFFF, xorout 0xFFFF (check "123456789" -> 0x906E)."""
-    crc = 0xFFFF
-    for b in bytes(data):
-        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ b) & 0xFF]
-    return crc ^ 0xFFFF
+    crc = binascii.crc_hqx(bytes(data).translate(_REV8), 0xFFFF)
+    return ((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8]) ^ 0xFFFF
 
 
 class BotaStatus(enum.IntFlag):
@@ -272,7 +263,10 @@ class BotaSensor:
     # -- port --------------------------------------------------------------------------------
     def open(self) -> BotaSensor:
         if self._ser is None:
-            self._ser = serial.Serial(self.port, self.baudrate, timeout=self.read_timeout_s, write_timeout=1.0)
+            # a device name opens a serial.Serial as before; a pyserial URL (socket://host:port of a
+            # serial device server, the emulated rig's loopback) its protocol handler
+            self._ser = serial.serial_for_url(self.port, self.baudrate, timeout=self.read_timeout_s,
+                                              write_timeout=1.0)
         return self
 
     def close(self) -> None:
@@ -293,9 +287,24 @@ class BotaSensor:
             raise BotaError("the port is not open: call open()")
         return self._ser
 
-    def _read_some(self) -> bytes:
+    def _read_available(self) -> bytes:
+        """What has arrived, without waiting. A device reports the byte count in `in_waiting`; a pyserial
+        URL port (socket://) reports 1 for "some", so it is read with a zero timeout, not byte by byte."""
         ser = self.serial
-        return self._rx(ser.read(max(ser.in_waiting, 1)))
+        n = ser.in_waiting
+        if not n:
+            return b""
+        if n > 1 or isinstance(ser, serial.Serial):
+            return self._rx(ser.read(n))
+        ser.timeout = 0
+        try:
+            return self._rx(ser.read(4096))
+        finally:
+            ser.timeout = self.read_timeout_s
+
+    def _read_some(self) -> bytes:
+        """At least one byte, waiting up to the port's read timeout (b"" after it)."""
+        return self._read_available() or self._rx(self.serial.read(1))
 
     def _rx(self, data: bytes) -> bytes:
         self.bytes_received += len(data)
@@ -328,7 +337,8 @@ class BotaSensor:
             if chunk:
                 buf += chunk
                 idle_since = time.monotonic()
-            if b"FW version" in buf and re.search(rb"FW version:[^\r\n]*[\r\n]", buf):
+            # the whole line, CR LF: a port may hand over the LF in a later read (byte-wise on a socket)
+            if b"FW version" in buf and re.search(rb"FW version:[^\r\n]*\r?\n", buf):
                 break
         text_end = 0
         for m in re.finditer(rb"([A-Za-z/ ]+):\s*([^\r\n]*)\r?\n", buf):
@@ -354,7 +364,8 @@ class BotaSensor:
             for m in _ACK.finditer(bytes(buf)):
                 if m.group(1) != cmd:
                     continue
-                complete = m.end() < len(buf) or time.monotonic() - last_rx > 0.02
+                # complete with its line end (a port may hand the LF over in a later read), or after 20 ms
+                complete = buf.find(b"\n", m.end()) >= 0 or time.monotonic() - last_rx > 0.02
                 if not complete:
                     break
                 rc = int(m.group(2))
@@ -450,13 +461,11 @@ class BotaSensor:
             out += self.parser.feed(bytes(self._pending))
             self._pending.clear()
         while True:
-            ser = self.serial
-            n = ser.in_waiting
-            if n:
-                out += self.parser.feed(self._rx(ser.read(n)))
+            while chunk := self._read_available():  # everything that has arrived
+                out += self.parser.feed(chunk)
             if out or time.monotonic() >= deadline:
                 break
-            out += self.parser.feed(self._rx(ser.read(1)))
+            out += self.parser.feed(self._rx(self.serial.read(1)))
         self._deliver(out)
         return out
 
@@ -475,13 +484,13 @@ class BotaSensor:
         deadline = time.monotonic() + timeout_s
         ser = self.serial
         while self.bytes_received < total_bytes:
-            n = ser.in_waiting
-            if n:
-                out += self.parser.feed(self._rx(ser.read(min(n, total_bytes - self.bytes_received))))
-                continue
-            if time.monotonic() >= deadline:
+            # the sender said these bytes are on their way: read them all in one call (it returns when
+            # they are in, or after the port's read timeout)
+            chunk = self._rx(ser.read(total_bytes - self.bytes_received))
+            if chunk:
+                out += self.parser.feed(chunk)
+            elif time.monotonic() >= deadline:
                 break
-            out += self.parser.feed(self._rx(ser.read(1)))
         self._deliver(out)
         return out
 

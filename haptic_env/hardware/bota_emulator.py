@@ -1,4 +1,4 @@
-"""Bota serial F/T sensor emulator on a pseudo-terminal, with fault injection.
+"""Bota serial F/T sensor emulator on a pseudo-terminal (or a loopback TCP port), with fault injection.
 
 `BotaEmulator` opens a pty (os.openpty), speaks the sensor's serial protocol on the master side and
 exposes the slave's device name as `port`, which `BotaSensor` (pyserial) opens like a real serial
@@ -22,6 +22,13 @@ handed to the port, for a reader that wants to wait for exactly what was sent. I
 Commands are read as a real sensor has to read them without a terminator: single letters act at
 once; `c,`, `f,`, `b,` commands end at CR/LF or after `command_idle_s` without further bytes.
 Parameter commands are refused (rc 1) outside config mode.
+
+Transport: `transport="pty"` (default) as above; `transport="tcp"` listens on 127.0.0.1 and `port` is a
+pyserial URL (`socket://127.0.0.1:<port>`, what a serial-to-Ethernet device server gives), which
+`BotaSensor` opens through `serial.serial_for_url` the same way. The lock-step emulated rig uses TCP:
+every write into a pty hands the bytes to a kernel worker thread (the tty flip buffer), and on a loaded
+host that wake-up preempted the control loop for about a millisecond per frame; a loopback TCP write
+is delivered within the writer's system call.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from __future__ import annotations
 import logging
 import os
 import select
+import socket
 import threading
 import time
 import tty
@@ -68,12 +76,18 @@ class BotaEmulator:
         command_idle_s: float = 0.01,
         max_backlog_bytes: int = 1 << 16,
         frame_clock: str = "wall",
+        transport: str = "pty",
     ) -> None:
         if not SINC_RANGE[0] <= sinc_length <= SINC_RANGE[1]:
             raise ValueError(f"sinc_length must be in {SINC_RANGE}, got {sinc_length!r}")
         if frame_clock not in ("wall", "external"):
             raise ValueError(f"frame_clock must be 'wall' or 'external', got {frame_clock!r}")
+        if transport not in ("pty", "tcp"):
+            raise ValueError(f"transport must be 'pty' or 'tcp', got {transport!r}")
         self.frame_clock = frame_clock
+        self.transport = transport
+        self._listener: socket.socket | None = None
+        self._conn: socket.socket | None = None
         self.bytes_queued = 0
         self.wrench_source = wrench_source or _zero_wrench
         self.name = name
@@ -114,11 +128,19 @@ class BotaEmulator:
     def start(self) -> BotaEmulator:
         if self._thread is not None:
             return self
-        master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no CR/LF translation: a plain byte pipe
-        os.set_blocking(master, False)
-        self._master, self._slave = master, slave
-        self.port = os.ttyname(slave)
+        if self.transport == "pty":
+            master, slave = os.openpty()
+            tty.setraw(slave)  # no echo, no CR/LF translation: a plain byte pipe
+            os.set_blocking(master, False)
+            self._master, self._slave = master, slave
+            self.port = os.ttyname(slave)
+        else:
+            listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            listener.bind(("127.0.0.1", 0))
+            listener.listen(1)
+            listener.setblocking(False)
+            self._listener = listener
+            self.port = f"socket://127.0.0.1:{listener.getsockname()[1]}"
         self._stop.clear()
         self._boot_at = time.monotonic()  # power-on boot
         self.mode = "booting"
@@ -139,6 +161,10 @@ class BotaEmulator:
                 except OSError:
                     pass
         self._master = self._slave = None
+        for sock in (self._conn, self._listener):
+            if sock is not None:
+                sock.close()
+        self._conn = self._listener = None
 
     def __enter__(self) -> BotaEmulator:
         return self.start()
@@ -183,7 +209,7 @@ class BotaEmulator:
         if self.frame_clock != "external":
             raise RuntimeError("push() needs frame_clock='external'")
         with self._lock:
-            if self.mode != "run" or self._master is None:
+            if self.mode != "run" or (self._master is None and self._conn is None):
                 return False
             if self._garbage:
                 self._send(bytes(self._garbage))
@@ -302,34 +328,81 @@ class BotaEmulator:
         if not self._out:
             return
         try:
-            n = os.write(self._master, self._out)  # type: ignore[arg-type]
+            if self.transport == "pty":
+                n = os.write(self._master, self._out)  # type: ignore[arg-type]
+            elif self._conn is not None:
+                n = self._conn.send(self._out)
+            else:
+                self._out.clear()  # no client: dropped, as a serial device server without one drops them
+                return
             del self._out[:n]
         except BlockingIOError:
             pass
+        except OSError:  # the reader went away (TCP): drop what it did not take
+            self._out.clear()
         if len(self._out) > self.max_backlog_bytes:
             # nobody reads the port: a UART would overrun too
             self.frames_dropped += len(self._out) // FRAME_LENGTH
             self._out.clear()
 
+    def _accept(self) -> None:
+        """TCP: take a new connection (a reopened port replaces the old one)."""
+        assert self._listener is not None
+        try:
+            conn, _ = self._listener.accept()
+        except BlockingIOError:
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # one frame, one segment, no delay
+        with self._lock:
+            if self._conn is not None:
+                self._conn.close()
+            self._conn = conn
+
+    def _read_input(self) -> bytes:
+        try:
+            if self.transport == "pty":
+                return os.read(self._master, 4096)  # type: ignore[arg-type]
+            if self._conn is None:
+                return b""
+            data = self._conn.recv(4096)
+            if not data:  # the port was closed
+                with self._lock:
+                    self._conn.close()
+                    self._conn = None
+            return data
+        except (BlockingIOError, OSError):
+            return b""
+
     def _run(self) -> None:
-        master = self._master
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
-                wait = 0.005
                 wall = self.frame_clock == "wall"
+                # External frame clock: frames are written by push(); this thread only answers commands
+                # (select wakes it on input) and runs the boot and command-idle timers, so it sleeps long
+                # between them instead of taking the GIL from the control loop every few ms.
+                wait = 0.005 if wall else 0.05
+                if self.mode == "booting" and self._boot_at is not None:
+                    wait = min(wait, max(0.0, self._boot_at - now))
+                if self._cmd:
+                    wait = min(wait, self.command_idle_s)
                 if self.mode == "run" and wall:
                     wait = max(0.0, min(wait, self._next_frame - now))
-                if self._out:
+                if (self._out and (self._master is not None or self._conn is not None)) or self._garbage:
                     wait = min(wait, 0.001)
-                readable, _, _ = select.select([master], [], [], wait)
+                if self.transport == "pty":
+                    watched = [self._master]
+                else:
+                    watched = [self._listener] + ([self._conn] if self._conn is not None else [])
+                readable, _, _ = select.select(watched, [], [], wait)
+                if self._listener is not None and self._listener in readable:
+                    self._accept()
+                    readable = [r for r in readable if r is not self._listener]
+                data = self._read_input() if readable else b""
                 now = time.monotonic()
                 with self._lock:
                     if readable:
-                        try:
-                            data = os.read(master, 4096)  # type: ignore[arg-type]
-                        except (BlockingIOError, OSError):
-                            data = b""
                         if data:
                             self._cmd += data
                             self._last_rx = now

@@ -58,8 +58,10 @@ from typing import Literal
 import can
 import canopen
 from canopen import LocalNode
+from canopen.objectdictionary.datatypes import INTEGER_TYPES, SIGNED_TYPES
 from canopen.sdo import SdoAbortedError
 
+from .canbus import DirectVirtualBus
 from .cia402 import (
     CW_HALT,
     CW_NEW_SETPOINT,
@@ -122,7 +124,8 @@ class PdoConfig:
 
 
 def _clip(value: float, lo: int, hi: int) -> int:
-    return int(min(max(round(value), lo), hi))
+    v = round(value)
+    return int(lo if v < lo else hi if v > hi else v)
 
 
 class _EmulatedLocalNode(LocalNode):
@@ -135,6 +138,13 @@ class _EmulatedLocalNode(LocalNode):
     def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
         super().set_data(index, subindex, data, check_writable=check_writable)
         self._owner._on_written(index, subindex)
+
+    def get_data(self, index: int, subindex: int, check_readable: bool = False) -> bytes:
+        owner = self._owner
+        if owner._dirty:  # values the SYNC handler updated are encoded when something reads the store
+            with owner._lock:
+                owner._flush_store()
+        return super().get_data(index, subindex, check_readable=check_readable)
 
     def associate_network(self, network: canopen.Network) -> None:
         super().associate_network(network)
@@ -200,6 +210,10 @@ class Epos4DriveEmulator:
         self._lock = rig._lock
         self.od = build_epos4_od(node_id, **od_kwargs)
         self._obj_cache: dict[tuple[int, int], object] = {}
+        self._vals: dict[tuple[int, int], int | str] = {}
+        self._dirty: set[tuple[int, int]] = set()  # keys of _vals not yet packed into the data store
+        self._packers: dict[tuple[int, int], object] = {}
+        self._tpdo_codecs: dict[int, tuple[struct.Struct, tuple[tuple[int, int], ...]] | None] = {}
         self.node = _EmulatedLocalNode(node_id, self.od, self)
         self.node.add_write_callback(self._validate_write)
         self.sm = Cia402StateMachine(quick_stop_option=6)
@@ -242,15 +256,71 @@ class Epos4DriveEmulator:
 
     def value(self, index: int, subindex: int = 0) -> int | str:
         """Current value of an object (decoded)."""
-        obj = self._obj(index, subindex)
-        raw = self.node.data_store.get(index, {}).get(subindex)
-        if raw is None:
-            return obj.decode_raw(self.node.get_data(index, subindex))
-        return obj.decode_raw(raw)
+        # Decoded values are cached (the SYNC handler reads ~40 per drive and cycle) and the per-SYNC
+        # values live only here until something reads the data store (`_flush_store`, called by
+        # `_EmulatedLocalNode.get_data`, i.e. before every SDO upload): every write goes through `_set`,
+        # `_store_raw`, `_on_written` (SDO download) or `_reset`, which keep the cache equal to what
+        # decoding the stored bytes (or the default) gives.
+        key = (index, subindex)
+        v = self._vals.get(key)
+        if v is None:
+            obj = self._obj(index, subindex)
+            raw = self.node.data_store.get(index, {}).get(subindex)
+            v = obj.decode_raw(self.node.get_data(index, subindex) if raw is None else raw)
+            self._vals[key] = v
+        return v
+
+    def _packer(self, key: tuple[int, int]):  # noqa: ANN202 - (struct, od min, od max, type min, type max) or None
+        p = self._packers.get(key, False)
+        if p is False:
+            obj = self._obj(*key)
+            st = obj.STRUCT_TYPES.get(obj.data_type)
+            p = None
+            if st is not None and obj.data_type in INTEGER_TYPES:
+                bits = st.size * 8
+                lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if obj.data_type in SIGNED_TYPES \
+                    else (0, (1 << bits) - 1)
+                p = (st, obj.min, obj.max, lo, hi)
+            self._packers[key] = p
+        return p
 
     def _set(self, index: int, subindex: int, value: int) -> None:
-        obj = self._obj(index, subindex)
-        self.node.data_store.setdefault(index, {})[subindex] = obj.encode_raw(value)
+        key = (index, subindex)
+        p = self._packers.get(key, False)
+        if p is False:
+            p = self._packer(key)
+        if p is None:
+            self._store_raw(index, subindex, self._obj(index, subindex).encode_raw(value))
+            return
+        # ODVariable.encode_raw for an integer, deferred: the value is packed into the data store when the
+        # store is read (20 writes per drive and SYNC, almost never read over SDO)
+        _st, od_lo, od_hi, lo, hi = p
+        value = int(value)
+        if (od_lo is not None and value < od_lo) or (od_hi is not None and value > od_hi):
+            logger.warning("Value %d of 0x%04X:%02X is outside [%s, %s]", value, index, subindex, od_lo, od_hi)
+        if not lo <= value <= hi:
+            raise ValueError(f"Value {value} does not fit 0x{index:04X}:{subindex:02X}")
+        self._vals[key] = value
+        self._dirty.add(key)
+
+    def _flush_store(self) -> None:
+        """Pack the values `_set` deferred into the data store (under the lock)."""
+        store = self.node.data_store
+        vals = self._vals
+        for key in self._dirty:
+            raw = self._packers[key][0].pack(vals[key])  # type: ignore[index]
+            sub = store.get(key[0])
+            if sub is None:
+                sub = store[key[0]] = {}
+            sub[key[1]] = raw
+        self._dirty.clear()
+
+    def _store_raw(self, index: int, subindex: int, raw: bytes) -> None:
+        """Store bytes (an RPDO field, as they came); the value is decoded when read."""
+        self.node.data_store.setdefault(index, {})[subindex] = raw
+        key = (index, subindex)
+        self._vals.pop(key, None)
+        self._dirty.discard(key)
 
     @property
     def state(self) -> DriveState:
@@ -309,6 +379,8 @@ class Epos4DriveEmulator:
 
     def _reset(self, application: bool) -> None:
         self.node.nmt.stop_heartbeat()
+        self._flush_store()
+        self._vals.clear()
         if application:
             self.node.data_store.clear()
             self.sm.power_on()
@@ -370,6 +442,7 @@ class Epos4DriveEmulator:
         network = self.rig.network
         self._rpdos = [self._read_pdo(0x1400 + n, 0x1600 + n, n + 1) for n in range(4)]
         self._tpdos = [self._read_pdo(0x1800 + n, 0x1A00 + n, n + 1) for n in range(4)]
+        self._tpdo_codecs.clear()
         for cob, cb in self._subscribed_rpdo.items():
             network.unsubscribe(cob, cb)
         self._subscribed_rpdo.clear()
@@ -481,6 +554,8 @@ class Epos4DriveEmulator:
 
     def _on_written(self, index: int, subindex: int) -> None:
         """After a value was stored by SDO (or any `set_data`)."""
+        self._vals.pop((index, subindex), None)
+        self._dirty.discard((index, subindex))
         if self._pdo_numbers(index) is not None:
             self._rebuild_pdos()
         elif index == 0x1016:
@@ -525,7 +600,7 @@ class Epos4DriveEmulator:
         mode_written = False
         for index, sub, bits in cfg.entries:
             n = bits // 8
-            self.node.data_store.setdefault(index, {})[sub] = data[offset:offset + n]
+            self._store_raw(index, sub, data[offset:offset + n])
             offset += n
             if index == 0x6040:
                 cw = int(self.value(0x6040))
@@ -787,7 +862,7 @@ class Epos4DriveEmulator:
 
     def _sync_heartbeat(self) -> None:
         """SYNC-clocked heartbeat: producer every 0x1017 ms of SYNC time, consumer timeouts in SYNC time."""
-        period_s = self.rig.sync_period_s()
+        period_s = self.rig.sync_period_now_s
         producer_ms = int(self.value(0x1017))
         n = self.rig.sync_count
         if producer_ms and self.heartbeat_enabled and self._booted:
@@ -871,7 +946,28 @@ class Epos4DriveEmulator:
             extra |= SW_TARGET_REACHED
         self._set(0x6041, 0, self.sm.statusword(extra))
 
+    def _tpdo_codec(self, cfg: PdoConfig) -> tuple[struct.Struct, tuple[tuple[int, int], ...]] | None:
+        """A struct packing the TPDO's entries from their values, if all are whole integers (else None)."""
+        if cfg.number not in self._tpdo_codecs:
+            fmt, keys = "<", []
+            for index, sub, bits in cfg.entries:
+                p = self._packer((index, sub))
+                if p is None or p[0].size * 8 != bits:
+                    self._tpdo_codecs[cfg.number] = None
+                    break
+                fmt += p[0].format.lstrip("<")
+                keys.append((index, sub))
+            else:
+                self._tpdo_codecs[cfg.number] = (struct.Struct(fmt), tuple(keys))
+        return self._tpdo_codecs[cfg.number]
+
     def _tpdo_bytes(self, cfg: PdoConfig) -> bytes:
+        codec = self._tpdo_codec(cfg)
+        if codec is not None:  # the bytes the data store holds (or will hold) for these values
+            st, keys = codec
+            value = self.value
+            return st.pack(*[value(i, s) for i, s in keys])
+        self._flush_store()
         store = self.node.data_store
         return b"".join(bytes(store.get(index, {}).get(sub) or self.node.get_data(index, sub))
                         for index, sub, _ in cfg.entries)
@@ -934,6 +1030,10 @@ class Epos4RigEmulator:
     node_ids: one drive per id; drive k drives axis k of `plant` (default `IdealServoPlant`).
     rpdo_timeout_clock, heartbeat_clock: "wall" or "sync" (see module docstring).
     od_kwargs: passed to `build_epos4_od` (motor data).
+    delivery: "direct" (default for a virtual bus the emulator opens): a `canbus.DirectVirtualBus`
+        hands every frame to the drives inside the sender's `send()`, so a SYNC is answered (plant
+        advanced, TPDOs queued) before the master's send returns, with no receive thread; "thread" (the
+        only choice for another interface or a given `bus`): canopen's notifier thread receives.
 
     Use as a context manager or call `start()` / `close()`; `start()` boots every drive (boot-up
     message, PRE-OPERATIONAL).
@@ -952,9 +1052,17 @@ class Epos4RigEmulator:
         supervisor_period_s: float = 0.002,
         stalled_sync_s: float = 0.1,
         od_kwargs: dict[str, int] | None = None,
+        delivery: Literal["direct", "thread"] | None = None,
     ) -> None:
         if bus is None and channel is None:
             raise ValueError("give a python-can `bus` or a `channel` to open")
+        if delivery is None:
+            delivery = "direct" if bus is None and interface == "virtual" else "thread"
+        if delivery not in ("direct", "thread"):
+            raise ValueError(f"delivery must be 'direct' or 'thread', got {delivery!r}")
+        if delivery == "direct" and (bus is not None or interface != "virtual"):
+            raise ValueError("delivery='direct' needs the emulator's own virtual bus (no `bus`, interface 'virtual')")
+        self.delivery = delivery
         ids = list(node_ids)
         if not ids or len(set(ids)) != len(ids):
             raise ValueError(f"node_ids must be distinct and non-empty, got {node_ids!r}")
@@ -985,6 +1093,7 @@ class Epos4RigEmulator:
         self.drives = [Epos4DriveEmulator(self, nid, k, **(od_kwargs or {})) for k, nid in enumerate(ids)]
         self.sync_count = 0
         self.sim_time_s = 0.0
+        self.sync_period_now_s = 0.001  # the period the current SYNC advances (0x60C2, read once per SYNC)
         self.last_sync_wall = time.monotonic()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -1001,9 +1110,13 @@ class Epos4RigEmulator:
         if self._started:
             return self
         if self._bus is None:
-            self._bus = can.Bus(interface=self.interface, channel=self.channel)
+            if self.delivery == "direct":
+                self._bus = DirectVirtualBus(str(self.channel), self.network.listeners, self._lock)
+            else:
+                self._bus = can.Bus(interface=self.interface, channel=self.channel)
         self.network.bus = self._bus
-        self.network.connect()
+        if self.delivery == "thread":
+            self.network.connect()
         with self._lock:
             for d in self.drives:
                 d._attach(self.network)
@@ -1028,6 +1141,7 @@ class Epos4RigEmulator:
             self.network.unsubscribe(0x80, self._on_sync)
         if self._own_bus:
             self.network.disconnect()
+            self._bus = None
         else:
             if self.network.notifier is not None:
                 self.network.notifier.stop(self.network.NOTIFIER_SHUTDOWN_TIMEOUT)
@@ -1058,7 +1172,7 @@ class Epos4RigEmulator:
         with self._lock:
             self.sync_count += 1
             self.last_sync_wall = time.monotonic()
-            period = self.sync_period_s()
+            period = self.sync_period_now_s = self.sync_period_s()
             commands = [d._sync_latch(period) for d in self.drives]
             self.plant.apply(commands)
             self.plant.advance(period)
@@ -1068,7 +1182,15 @@ class Epos4RigEmulator:
                 d._sync_publish(fb)
 
     def _supervisor(self) -> None:
-        while not self._stop.wait(self.supervisor_period_s):
+        # With both clocks on SYNC time the only wall-clock duty left is finishing reactions when SYNC
+        # stalls: then the thread wakes a few times per `stalled_sync_s` and leaves the lock (and the
+        # GIL) to the lock-step loop while SYNCs arrive. A wake-up every 2 ms costed the loop far more
+        # than its work on a loaded host (a thread holding the GIL can be descheduled).
+        sync_clocks = self.rpdo_timeout_clock == "sync" and self.heartbeat_clock == "sync"
+        period = max(self.supervisor_period_s, self.stalled_sync_s / 4) if sync_clocks else self.supervisor_period_s
+        while not self._stop.wait(period):
+            if sync_clocks and time.monotonic() - self.last_sync_wall <= self.stalled_sync_s:
+                continue
             try:
                 with self._lock:
                     now = time.monotonic()

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -39,9 +40,11 @@ from dataclasses import dataclass, field
 
 import canopen
 from canopen.emcy import EmcyError
+from canopen.objectdictionary import datatypes as odt
 from canopen.profiles.p402 import BaseNode402, State402
 
 from .bus_load import STANDARD_BITRATES, bus_load_pct, can_frame_bits
+from .canbus import LockStepNetwork
 from .cia402 import (
     CW_DISABLE_VOLTAGE,
     CW_FAULT_RESET,
@@ -178,6 +181,7 @@ TPDO_STATUSWORD = PdoLayout.of("statusword on change", (0x6041, 0, 16), transmis
 COMPACT_TPDOS = (TPDO_POSITION_CURRENT, TPDO_STATUSWORD)
 
 _TARGET_INDICES = {0x607A: 8, 0x60FF: 9, 0x6071: 10}  # target object -> CSP/CSV/CST
+_STATES: dict[int, DriveState] = {}  # statusword -> decoded state (memo: read every cycle, few distinct values)
 
 
 def interpolation_period(sync_period_s: float) -> tuple[int, int]:
@@ -189,6 +193,29 @@ def interpolation_period(sync_period_s: float) -> tuple[int, int]:
         if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
             return int(round(value)), index
     raise ValueError(f"sync_period_s={sync_period_s!r} is not value x 10^index with value 1..255, index -3..-6")
+
+
+_STRUCT_CODES = {odt.INTEGER8: "b", odt.INTEGER16: "h", odt.INTEGER32: "i", odt.INTEGER64: "q",
+                 odt.UNSIGNED8: "B", odt.UNSIGNED16: "H", odt.UNSIGNED32: "I", odt.UNSIGNED64: "Q"}
+
+
+def pdo_codec(pdo_map: canopen.pdo.PdoMap) -> tuple[struct.Struct, tuple[tuple[int, int], ...]] | None:
+    """A precompiled little-endian struct for a PDO map whose variables are whole integers on byte
+    boundaries, and their (index, subindex) keys; None for any other map (bit fields, reals, ...).
+
+    Hand-written because canopen decodes a received PDO variable by variable (`PdoVariable.raw`: data
+    slice, type dispatch, debug formatting), which was a visible share of a lock-step cycle; this gives
+    the same values for the maps it accepts, in one `unpack_from`.
+    """
+    fmt, keys, offset = "<", [], 0
+    for var in pdo_map.map:
+        code = _STRUCT_CODES.get(var.od.data_type)
+        if code is None or var.offset != offset or var.length != struct.calcsize("<" + code) * 8:
+            return None
+        fmt += code
+        keys.append((var.index, var.subindex))
+        offset += var.length
+    return (struct.Struct(fmt), tuple(keys)) if keys else None
 
 
 # ---------------------------------------------------------------------------------------- records
@@ -323,6 +350,7 @@ class Epos4Drive:
         self.node_id = node_id
         self.rpdo_layout = rpdo
         self.tpdo_layouts = tpdos
+        self._cyclic_tpdos = tuple(k for k, t in enumerate(tpdos) if t.cyclic)
         self.rpdo_transmission_type = rpdo_transmission_type
         self.node = BaseNode402(node_id, object_dictionary or build_epos4_od(node_id))
         network.add_node(self.node)
@@ -337,6 +365,7 @@ class Epos4Drive:
         self._last_cw = 0
         self._nominal_current_mA = 0
         self._pdos_ready = False
+        self._target_pack: tuple[struct.Struct, int, canopen.pdo.PdoMap] | None = None
         self.settings: DriveSettings | None = None
 
     # -- NMT and identity ------------------------------------------------------------------
@@ -467,7 +496,16 @@ class Epos4Drive:
         node.rpdo_pointers.clear()
         node.setup_pdos(upload=False)
         for n in range(1, len(self.tpdo_layouts) + 1):
-            node.tpdo[n].add_callback(self._make_tpdo_callback(n - 1))
+            # BaseNode402.on_TPDOs_update_callback (its statusword cache, `tpdo_values`) is replaced by the
+            # callback below, which fills the same cache from one precompiled decode
+            node.tpdo[n].callbacks.clear()
+            node.tpdo[n].add_callback(self._make_tpdo_callback(n - 1, node.tpdo[n]))
+        target = rp.map[1] if len(rp.map) > 1 else None
+        code = _STRUCT_CODES.get(target.od.data_type) if target is not None else None
+        self._target_pack = None
+        if target is not None and code is not None and target.offset % 8 == 0 and \
+                target.length == struct.calcsize("<" + code) * 8:
+            self._target_pack = (struct.Struct("<" + code), target.offset // 8, rp)
         self._pdos_ready = True
         self.set_controlword(CW_DISABLE_VOLTAGE)
         self.set_target(0)
@@ -491,12 +529,22 @@ class Epos4Drive:
         self.node.nmt.state = "OPERATIONAL"
 
     # -- cyclic data -----------------------------------------------------------------------
-    def _make_tpdo_callback(self, k: int) -> Callable[[canopen.pdo.PdoMap], None]:
+    def _make_tpdo_callback(self, k: int, pdo_map: canopen.pdo.PdoMap) -> Callable[[canopen.pdo.PdoMap], None]:
+        codec = pdo_codec(pdo_map)
+        cyclic = self.tpdo_layouts[k].cyclic
+        tpdo_values = self.node.tpdo_values
+
         def on_tpdo(pdo_map: canopen.pdo.PdoMap) -> None:
-            values = {(v.index, v.subindex): v.raw for v in pdo_map}
+            data = pdo_map.data
+            if codec is not None and len(data) >= codec[0].size:
+                values = dict(zip(codec[1], codec[0].unpack_from(data), strict=True))
+            else:  # canopen's own decode (raises on a short frame, logged by canopen's listener)
+                values = {(v.index, v.subindex): v.raw for v in pdo_map}
             with self._cond:
                 self._values.update(values)
-                if self.tpdo_layouts[k].cyclic:
+                for (index, _sub), v in values.items():
+                    tpdo_values[index] = v  # as BaseNode402.on_TPDOs_update_callback
+                if cyclic:
                     self._rx_counts[k] += 1
                 self._rx_time = time.monotonic()
                 self._cond.notify_all()
@@ -529,7 +577,13 @@ class Epos4Drive:
         v = int(round(value))
         if not lo <= v <= hi:
             raise ValueError(f"target {value!r} does not fit 0x{e.index:04X} ({e.bits} bits)")
-        self.node.rpdo[1][1].raw = v
+        packer = self._target_pack
+        if packer is None:
+            self.node.rpdo[1][1].raw = v
+        else:  # what PdoVariable.raw = v does for a whole byte-aligned integer, precompiled (every cycle)
+            st, offset, rp = packer
+            st.pack_into(rp.data, offset, v)
+            rp.update()
 
     def transmit_rpdo(self) -> None:
         self.node.rpdo[1].transmit()
@@ -544,10 +598,14 @@ class Epos4Drive:
             values = dict(self._values)
             rx_time = self._rx_time
         sw = values.get((0x6041, 0), 0)
-        try:
-            state = decode_statusword(sw)
-        except ValueError:
-            state = DriveState.NOT_READY_TO_SWITCH_ON
+        state = _STATES.get(sw)
+        if state is None:
+            try:
+                state = decode_statusword(sw)
+            except ValueError:
+                state = DriveState.NOT_READY_TO_SWITCH_ON
+            if len(_STATES) < 4096:
+                _STATES[sw] = state
         if (0x30D1, 1) in values:
             current: float | None = float(values[(0x30D1, 1)])
         elif (0x30D2, 1) in values:
@@ -676,8 +734,8 @@ class Epos4Master:
         """Open a python-can bus (`interface`, `channel`, `bitrate` as python-can names them)."""
         if bitrate not in STANDARD_BITRATES:
             raise ValueError(f"bitrate must be one of {STANDARD_BITRATES}, got {bitrate!r}")
-        network = canopen.Network()
-        network.NOTIFIER_CYCLE = 0.02  # notifier threads stop fast on close
+        network = LockStepNetwork()  # lock-step cycles receive in the caller's thread (canbus)
+        network.NOTIFIER_CYCLE = 0.02  # receive threads stop fast on close
         network.connect(interface=interface, channel=channel, bitrate=bitrate)
         master = cls(network, node_ids, **kwargs)  # type: ignore[arg-type]
         master._own_network = True
@@ -749,15 +807,42 @@ class Epos4Master:
         return self.step()
 
     # -- lock-step cycle ---------------------------------------------------------------------
-    def step(self, *, send_rpdo: bool = True, timeout_s: float = 0.2) -> list[DriveReading]:
-        """One lock-step cycle: send every RPDO (unless `send_rpdo` is False), SYNC, wait for all TPDOs."""
+    def step(self, *, send_rpdo: bool = True, timeout_s: float = 0.2, readings: bool = True) -> list[DriveReading]:
+        """One lock-step cycle: send every RPDO (unless `send_rpdo` is False), SYNC, wait for all TPDOs.
+
+        Returns every drive's `reading()` (an empty list with `readings=False`, for a loop that decodes
+        the cycle elsewhere). On a `canbus.LockStepNetwork` the cycle receives in this thread
+        (`bus.recv`, then canopen's listeners), with the network's receive thread parked; on another
+        canopen `Network` it waits for the TPDO callbacks of canopen's notifier thread.
+        """
+        rx = getattr(self.network, "receiver", None)
+        if rx is None:
+            return self._step_threaded(send_rpdo, timeout_s, readings)
+        with rx.cycle():
+            rx.drain()  # what arrived since the last cycle (heartbeats, EMCY, event TPDOs), in order
+            self._check_heartbeats()
+            before = [list(d._rx_counts) for d in self.drives]
+            self.network.in_cycle = True
+            try:
+                t0 = self._send_cycle(send_rpdo)
+            finally:
+                self.network.in_cycle = False
+            deadline = time.monotonic() + timeout_s
+            while not self._all_in(before):
+                # a frame already queued counts even if this thread was descheduled past the deadline
+                if rx.recv(max(deadline - time.monotonic(), 0.0)) is None and time.monotonic() >= deadline:
+                    self._timeout(before, timeout_s)
+        return self._cycle_done(t0, readings)
+
+    def _check_heartbeats(self) -> None:
         if self.heartbeat_timeout_s is not None:
             for d in self.drives:
                 age = d.heartbeat_age_s()
                 if age is None or age > self.heartbeat_timeout_s:
                     raise Epos4Error(f"node {d.node_id}: heartbeat lost (age {age} s)")
-        with self._cond:
-            before = [list(d._rx_counts) for d in self.drives]
+
+    def _send_cycle(self, send_rpdo: bool) -> float:
+        """RPDOs, the cycle's heartbeat, SYNC; returns the perf_counter time of the SYNC."""
         if send_rpdo:
             for d in self.drives:
                 d.transmit_rpdo()
@@ -766,26 +851,41 @@ class Epos4Master:
             self.network.send_message(0x700 + self.master_node_id, bytes([0x05]))
         t0 = time.perf_counter()
         self.network.sync.transmit()
-        deadline = time.monotonic() + timeout_s
+        return t0
 
-        def all_in() -> bool:
-            return all(c > b for d, bl in zip(self.drives, before, strict=True)
-                       for c, b, t in zip(d._rx_counts, bl, d.tpdo_layouts, strict=True) if t.cyclic)
+    def _all_in(self, before: list[list[int]]) -> bool:
+        for d, bl in zip(self.drives, before, strict=True):
+            counts = d._rx_counts
+            for k in d._cyclic_tpdos:
+                if counts[k] <= bl[k]:
+                    return False
+        return True
 
-        with self._cond:
-            while not all_in():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    self.stats.timeouts += 1
-                    missing = [d.node_id for d, bl in zip(self.drives, before, strict=True)
-                               if any(c <= b for c, b, t in zip(d._rx_counts, bl, d.tpdo_layouts, strict=True)
-                                      if t.cyclic)]
-                    raise LockStepTimeout(f"no TPDO from node(s) {missing} within {timeout_s} s of SYNC")
-                self._cond.wait(remaining)
+    def _timeout(self, before: list[list[int]], timeout_s: float) -> None:
+        self.stats.timeouts += 1
+        missing = [d.node_id for d, bl in zip(self.drives, before, strict=True)
+                   if any(c <= b for c, b, t in zip(d._rx_counts, bl, d.tpdo_layouts, strict=True) if t.cyclic)]
+        raise LockStepTimeout(f"no TPDO from node(s) {missing} within {timeout_s} s of SYNC")
+
+    def _cycle_done(self, t0: float, readings: bool = True) -> list[DriveReading]:
         self.stats.cycles += 1
         if len(self.stats.wait_s) < 100_000:
             self.stats.wait_s.append(time.perf_counter() - t0)
-        return [d.reading() for d in self.drives]
+        return [d.reading() for d in self.drives] if readings else []
+
+    def _step_threaded(self, send_rpdo: bool, timeout_s: float, readings: bool = True) -> list[DriveReading]:
+        self._check_heartbeats()
+        with self._cond:
+            before = [list(d._rx_counts) for d in self.drives]
+        t0 = self._send_cycle(send_rpdo)
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not self._all_in(before):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    self._timeout(before, timeout_s)
+                self._cond.wait(remaining)
+        return self._cycle_done(t0, readings)
 
     def cycle(self, targets: Sequence[float], *, timeout_s: float = 0.2) -> list[DriveReading]:
         """Write one set-point per drive (units of its RPDO target object), then `step`."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import struct
 import threading
 import time
 from collections.abc import Sequence
@@ -29,8 +30,8 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
-import canopen
 
+from .canbus import LockStepNetwork
 from .epos4_master import DriveFault, PdoLayout, decode_emcy
 
 FT_COLUMNS = ("cycle", "timestamp_us", "status", "fx_N", "fy_N", "fz_N", "mx_Nm", "my_Nm", "mz_Nm", "temperature_C")
@@ -44,28 +45,35 @@ _UNSIGNED = {0x6040, 0x6041, 0x1001}
 
 
 class CsvRecorder:
-    """A CSV time series written as the run goes: rows are flushed and fsynced at least every `flush_s`
-    seconds of wall time. Values are written with `repr` (exact round trip of every float)."""
+    """A CSV time series written as the run goes: rows are kept in order and written (then flushed and
+    fsynced) at least every `flush_s` seconds of wall time, or when `batch` rows are waiting. Values are
+    written with `repr` (exact round trip of every float)."""
 
-    def __init__(self, path: Path, columns: Sequence[str], flush_s: float = 1.0) -> None:
+    def __init__(self, path: Path, columns: Sequence[str], flush_s: float = 1.0, batch: int = 2000) -> None:
         self.path = Path(path)
         self.columns = tuple(columns)
         self._file: IO[str] = open(self.path, "w", newline="")  # noqa: SIM115 - closed in close()
         self._writer = csv.writer(self._file)
         self._writer.writerow(self.columns)
         self.flush_s = flush_s
+        self.batch = batch
+        self._rows: list[list[Any]] = []
         self._last_flush = time.monotonic()
         self.flush()
 
     def write(self, values: Sequence[Any]) -> None:
         if len(values) != len(self.columns):
             raise ValueError(f"row has {len(values)} values for {len(self.columns)} columns in {self.path}")
-        self._writer.writerow([repr(float(v)) if isinstance(v, float) else v for v in values])
-        if time.monotonic() - self._last_flush >= self.flush_s:
+        # float(v): numpy floats print as np.float64(...); csv writes a float with repr (the exact round trip)
+        self._rows.append([float(v) if isinstance(v, float) else v for v in values])
+        if len(self._rows) >= self.batch or time.monotonic() - self._last_flush >= self.flush_s:
             self.flush()
 
     def flush(self) -> None:
         if not self._file.closed:
+            if self._rows:
+                self._writer.writerows(self._rows)
+                self._rows.clear()
             self._file.flush()
             os.fsync(self._file.fileno())
             self._last_flush = time.monotonic()
@@ -98,14 +106,18 @@ def read_csv(path: Path) -> dict[str, list[float]]:
 
 
 class CanRecorder(can.Listener):
-    """`can.Logger` (.asc or .blf) shared by the notifier thread (received frames) and the control loop
-    (sent frames): one lock around every write, a flush at least every `flush_s` seconds."""
+    """`can.Logger` (.asc or .blf) fed by the receive path (received frames) and the control loop (sent
+    frames). Frames are kept in order in a list and written in one batch at least every `flush_s` seconds
+    of wall time (then flushed and fsynced), or when `batch` frames are waiting: one lock and one clock
+    read per frame instead of a formatted write, and a killed run loses at most the last `flush_s`."""
 
-    def __init__(self, path: Path, flush_s: float = 1.0) -> None:
+    def __init__(self, path: Path, flush_s: float = 1.0, batch: int = 4096) -> None:
         self.path = Path(path)
         self._logger = can.Logger(str(self.path))
         self._lock = threading.Lock()
         self.flush_s = flush_s
+        self.batch = batch
+        self._pending: list[can.Message] = []
         self._last_flush = time.monotonic()
         self.frames = 0
 
@@ -113,45 +125,51 @@ class CanRecorder(can.Listener):
         with self._lock:
             if self._logger is None:
                 return
-            self._logger.on_message_received(msg)
+            pending = self._pending
+            pending.append(msg)
             self.frames += 1
-            if time.monotonic() - self._last_flush >= self.flush_s:
+            if len(pending) >= self.batch or time.monotonic() - self._last_flush >= self.flush_s:
                 self._flush()
 
     def _flush(self) -> None:
-        f = getattr(self._logger, "file", None)
+        log = self._logger
+        if log is None:
+            return
+        write = log.on_message_received
+        for msg in self._pending:
+            write(msg)
+        self._pending.clear()
+        f = getattr(log, "file", None)
         if f is not None and not f.closed:
             f.flush()
             os.fsync(f.fileno())
         self._last_flush = time.monotonic()
 
+    def flush(self) -> None:
+        """Write, flush and fsync every frame so far."""
+        with self._lock:
+            self._flush()
+
     def stop(self) -> None:
         with self._lock:
             if self._logger is not None:
+                self._flush()
                 self._logger.stop()
                 self._logger = None
 
 
-class TappedNetwork(canopen.Network):
+class TappedNetwork(LockStepNetwork):
     """A canopen `Network` whose sent frames also go to `taps` (before they are sent), and whose received
-    frames reach `taps` before canopen's own listener (`install_rx_taps` after `connect`)."""
+    frames reach `taps` before canopen's own listener; read by a `canbus.BusReceiver` (lock-step cycles
+    receive in the control loop's thread)."""
 
     def __init__(self, taps: Sequence[can.Listener] = ()) -> None:
-        super().__init__()
-        self.taps = list(taps)
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        msg = can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=bytes(data),
-                          is_remote_frame=remote, is_rx=False, timestamp=time.time())
-        for tap in self.taps:
-            tap.on_message_received(msg)
-        super().send_message(can_id, data, remote)
+        super().__init__(taps=taps)
 
     def install_rx_taps(self) -> None:
-        if self.notifier is None:
+        """Kept for callers of the notifier-based version: the taps are the receiver's first listeners."""
+        if self.receiver is None:
             raise RuntimeError("connect() the network first")
-        for tap in reversed(self.taps):
-            self.notifier.listeners.insert(0, tap)
 
 
 # ------------------------------------------------------------------------------------------ decoding
@@ -183,13 +201,24 @@ class CycleData:
 
 
 def _decode(layout: PdoLayout, data: bytes) -> dict[tuple[int, int], int]:
-    out, offset = {}, 0
+    codec = _CODECS.get(layout)
+    if codec is None:
+        fmt = "<" + "".join({8: "B", 16: "H", 32: "I"}[e.bits] if e.index in _UNSIGNED else
+                            {8: "b", 16: "h", 32: "i"}[e.bits] for e in layout.entries)
+        codec = _CODECS[layout] = (struct.Struct(fmt), layout.keys())
+    unpack, keys = codec
+    if len(data) >= unpack.size:  # precompiled: int.from_bytes per entry was a visible share of a cycle
+        return dict(zip(keys, unpack.unpack_from(data), strict=True))
+    out, offset = {}, 0  # a short frame: what it holds, as before
     for e in layout.entries:
         n = e.bits // 8
         out[(e.index, e.subindex)] = int.from_bytes(data[offset:offset + n], "little",
                                                     signed=e.index not in _UNSIGNED)
         offset += n
     return out
+
+
+_CODECS: dict[PdoLayout, tuple[struct.Struct, tuple[tuple[int, int], ...]]] = {}
 
 
 class BusDecoder(can.Listener):
@@ -216,6 +245,7 @@ class BusDecoder(can.Listener):
         self._cond = threading.Condition()
         self.cycle = 0  # SYNCs seen
         self.cycles: dict[int, CycleData] = {}
+        self._oldest = 0  # no cycle below this number is kept
         self.last_complete = 0
         n = len(self.node_ids)
         self._statuswords = [0] * n
@@ -232,7 +262,7 @@ class BusDecoder(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame:
             return
-        cob, data = msg.arbitration_id, bytes(msg.data)
+        cob, data = msg.arbitration_id, msg.data
         with self._cond:
             if cob == 0x80 and not data:
                 self._start_cycle()
@@ -278,9 +308,10 @@ class BusDecoder(can.Listener):
         c.heartbeats, self._heard = self._heard, set()
         self.cycles[c.cycle] = c
         self.last_complete = c.cycle
-        if self.keep is not None:
-            for old in [k for k in self.cycles if k <= c.cycle - self.keep]:
-                del self.cycles[old]
+        if self.keep is not None:  # drop what fell out of `keep` (cycle numbers only grow: amortised O(1))
+            while self._oldest <= c.cycle - self.keep:
+                self.cycles.pop(self._oldest, None)
+                self._oldest += 1
         self._open = None
         self._cond.notify_all()
 

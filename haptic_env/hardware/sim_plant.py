@@ -58,6 +58,9 @@ class SimRigPlant:
             raise ValueError("the F/T emulator of a SimRigPlant needs frame_clock='external'")
         self.ft = ft
         self.ft_frames_pushed = 0
+        #: compute the simulation's ground truth (`last_sample.truth`) at the end of each period; off when
+        #: nobody reads it (it is a third of a simulated step and changes nothing else)
+        self.with_truth = True
         self.reset(seed)
 
     # ------------------------------------------------------------------ run control
@@ -74,6 +77,7 @@ class SimRigPlant:
         self._counts = np.array(sample.encoder_counts, dtype=np.int64)
         self._velocity_rpm = np.zeros(2)
         self.last_sample = sample
+        self._feedback: list[AxisFeedback] | None = None
         return sample
 
     def _make_servo(self, k: int):  # noqa: ANN202 - a closure with AxisDrive.servo's signature
@@ -139,21 +143,29 @@ class SimRigPlant:
             raise ValueError(f"period_s={period_s} must be a whole multiple of the rig's control period {dt}")
         self._start(period_s)
         self._pending = [None, None]
-        for _ in range(n):
-            sample = self.sim.read()
+        for k in range(n):
+            sample = self.sim.read(with_truth=self.with_truth and k == n - 1)
             if sample.wrench_fresh and self.ft is not None and self.ft.push(sample.wrench, sample.wrench_t_s):
                 self.ft_frames_pushed += 1
         self.last_sample = sample
-        counts = np.array(sample.encoder_counts, dtype=np.int64)
-        inc_per_rev = np.array([self.rig.tool_axis.increments_per_motor_rev,
-                                self.rig.tissue_axis.increments_per_motor_rev], dtype=float)
-        self._velocity_rpm = (counts - self._counts) / period_s * 60.0 / inc_per_rev
+        # per axis in plain Python numbers (numpy's per-call overhead on 2-element arrays, every SYNC); the
+        # same operations in the same order as the array form
+        counts = (int(sample.encoder_counts[0]), int(sample.encoder_counts[1]))
+        inc_per_rev = (float(self.rig.tool_axis.increments_per_motor_rev),
+                       float(self.rig.tissue_axis.increments_per_motor_rev))
+        self._velocity_rpm = [float(counts[k] - int(self._counts[k])) / period_s * 60.0 / inc_per_rev[k]
+                              for k in range(2)]
         self._counts = counts
+        current = sample.motor_current_mA
+        self._feedback = [AxisFeedback(float(counts[k]), self._velocity_rpm[k], float(current[k])) for k in range(2)]
 
     def feedback(self) -> Sequence[AxisFeedback]:
-        s = self.last_sample
-        return [AxisFeedback(float(self._counts[k]), float(self._velocity_rpm[k]), float(s.motor_current_mA[k]))
-                for k in range(2)]
+        fb = self._feedback
+        if fb is None:
+            s = self.last_sample
+            fb = self._feedback = [AxisFeedback(float(self._counts[k]), float(self._velocity_rpm[k]),
+                                                float(s.motor_current_mA[k])) for k in range(2)]
+        return fb
 
     # ------------------------------------------------------------------ extras
     def render(self) -> np.ndarray:

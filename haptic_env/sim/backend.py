@@ -14,12 +14,12 @@ import math
 import mujoco
 import numpy as np
 
-from haptic_env.backend import TISSUE_AXIS, TOOL_AXIS, AxisSetpoints, Backend, DriveMode, GroundTruth, Sample
+from haptic_env.backend import AxisSetpoints, Backend, DriveMode, GroundTruth, Sample
 from haptic_env.params import RigParams
 from haptic_env.sim.deformation import area_loss_m2, deformation_from_loss_pct, reference_area_loss_m2
 from haptic_env.sim.drive import AxisDrive
 from haptic_env.sim.model import RigModel
-from haptic_env.sim.sensors import CurrentReadout, FTSensorModel, encoder_counts
+from haptic_env.sim.sensors import CurrentReadout, FTSensorModel
 
 _MODEL_CACHE: dict[RigParams, RigModel] = {}
 
@@ -61,8 +61,20 @@ class SimBackend(Backend):
         self.ft = FTSensorModel(rig.ft_sensor)
         self._reference_loss_m2 = reference_area_loss_m2(rig)
         self._inc_per_m = (1.0 / rig.tool_axis.m_per_increment, 1.0 / rig.tissue_axis.m_per_increment)
+        self._m_per_inc = (rig.tool_axis.m_per_increment, rig.tissue_axis.m_per_increment)
         self._counts = (0, 0)
         self._pitch_m = rig.phantom.column_pitch_m
+        self._half_width_m = rig.phantom.width_m / 2
+        self._contact_travel_m = rig.contact_travel_m
+        self._force_adr, self._torque_adr = self._rm.force_adr, self._rm.torque_adr
+        self._contact_adr = self._rm.contact_adr
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        """Cache numpy views of the MjData arrays read and written every step (they live as long as the
+        MjData: mj_resetData and mj_step write into them in place)."""
+        d = self._data
+        self._qpos, self._qvel, self._ctrl, self._sensordata = d.qpos, d.qvel, d.ctrl, d.sensordata
 
     def _phantom_mass(self) -> float:
         ph = self.rig.phantom
@@ -101,10 +113,9 @@ class SimBackend(Backend):
             drive.reset()
         self.ft.reset(self.rng)
         self.current_readout.reset(self.rng)
-        self._current_sum = np.zeros(2)
         self._wrench_fresh = False
         self._t_s = 0.0
-        self._last_sample = self._make_sample(np.zeros(2), with_image=False)
+        self._last_sample = self._make_sample(0.0, 0.0, with_image=False)
         return self._last_sample
 
     def close(self) -> None:
@@ -119,22 +130,27 @@ class SimBackend(Backend):
             raise TypeError(f"command() takes AxisSetpoints, got {type(setpoints).__name__}")
         if self._rm is None:
             raise RuntimeError("SimBackend.command called before reset()")
-        values = (setpoints.tool, setpoints.tissue)
-        for drive, value, name in zip(self.drives, values, ("tool", "tissue"), strict=True):
-            if not math.isfinite(value):
-                raise ValueError(f"{name} set-point must be finite, got {value!r}")
-            if setpoints.mode is not DriveMode.CYCLIC_VELOCITY:
-                drive.check_target(value, name)
-        for drive, value in zip(self.drives, values, strict=True):
+        mode = setpoints.mode
+        tool, tissue = setpoints.tool, setpoints.tissue
+        d0, d1 = self.drives
+        if not math.isfinite(tool):
+            raise ValueError(f"tool set-point must be finite, got {tool!r}")
+        if mode is not DriveMode.CYCLIC_VELOCITY:
+            d0.check_target(tool, "tool")
+        if not math.isfinite(tissue):
+            raise ValueError(f"tissue set-point must be finite, got {tissue!r}")
+        if mode is not DriveMode.CYCLIC_VELOCITY:
+            d1.check_target(tissue, "tissue")
+        for drive, value in ((d0, tool), (d1, tissue)):
             if drive.fault is not None:
                 continue  # a faulted drive ignores set-points until its fault is reset
-            if setpoints.mode is DriveMode.PROFILE_POSITION:
+            if mode is DriveMode.CYCLIC_POSITION:
+                drive.command_cyclic_position(value, self.control_period_s)
+            elif mode is DriveMode.PROFILE_POSITION:
                 current_target = drive.profile.target if drive.profile is not None else drive.hold_rad
                 if drive.mode is not DriveMode.PROFILE_POSITION or \
                         abs(current_target - value * drive.rad_per_m) > 1e-12:
                     drive.command_profile_position(value)
-            elif setpoints.mode is DriveMode.CYCLIC_POSITION:
-                drive.command_cyclic_position(value, self.control_period_s)
             else:
                 drive.command_cyclic_velocity(value)
 
@@ -158,78 +174,101 @@ class SimBackend(Backend):
         rm, d = self._rm, self._data
         if rm is None or d is None:
             raise RuntimeError("SimBackend.read called before reset()")
+        # the per-step path works on plain floats and on views of MjData's arrays cached at build time:
+        # an MjData attribute access costs about as much as a drive's servo arithmetic
         m = rm.model
+        qpos, qvel, ctrl = self._qpos, self._qvel, self._ctrl
         inc0, inc1 = self._inc_per_m
         floor = math.floor
         tool_drive, tissue_drive = self.drives
+        tool_servo, tissue_servo = tool_drive.servo, tissue_drive.servo  # looked up per read (may be wrapped)
+        tool_loop, tissue_loop = tool_drive.current_loop, tissue_drive.current_loop
         tq, sq, td, sd = rm.tool_qpos, rm.tissue_qpos, rm.tool_dof, rm.tissue_dof
         tool_rad_per_m, tissue_rad_per_m = tool_drive.rad_per_m, tissue_drive.rad_per_m
+        dt = m.opt.timestep
+        mj_step = mujoco.mj_step
         current_sum0 = current_sum1 = 0.0
-        self._wrench_fresh = False
+        fresh = False
         ft = self.ft
+        t = d.time
         c0, c1 = self._counts  # the state has not changed since the last sample was made
         for k in range(self.substeps):
             if k:
                 # the same floor quantisation as sensors.encoder_counts, inlined for speed
-                c0 = floor(d.qpos[tq] * inc0 + 1e-9)
-                c1 = floor(d.qpos[sq] * inc1 + 1e-9)
-            d.ctrl[0] = tool_drive.servo(c0, d.qvel[td] * tool_rad_per_m)
-            d.ctrl[1] = tissue_drive.servo(c1, d.qvel[sd] * tissue_rad_per_m)
-            mujoco.mj_step(m, d)
-            current_sum0 += tool_drive.current_A
-            current_sum1 += tissue_drive.current_A
-            if ft.due(d.time):
+                c0 = floor(qpos.item(tq) * inc0 + 1e-9)
+                c1 = floor(qpos.item(sq) * inc1 + 1e-9)
+            ctrl[0] = tool_servo(c0, qvel.item(td) * tool_rad_per_m)
+            ctrl[1] = tissue_servo(c1, qvel.item(sd) * tissue_rad_per_m)
+            mj_step(m, d)
+            t += dt  # mj_step advances d.time by exactly this sum (read back below)
+            current_sum0 += tool_loop.mean_current
+            current_sum1 += tissue_loop.mean_current
+            if t >= ft.next_sample_s:
                 ft.sample(self._true_wrench(d))
-                self._wrench_fresh = True
-        self._t_s = d.time
-        mean_current = np.array([current_sum0, current_sum1]) / self.substeps
-        self._last_sample = self._make_sample(mean_current, with_image, with_truth)
+                fresh = True
+        self._wrench_fresh = fresh
+        self._t_s = t = d.time
+        n = self.substeps
+        self._last_sample = self._make_sample(current_sum0 / n, current_sum1 / n, with_image, with_truth, t)
         return self._last_sample
 
     def _true_wrench(self, d: mujoco.MjData) -> np.ndarray:
-        rm = self._rm
-        assert rm is not None
         # MuJoCo's force/torque sensors give the wrench the sensor body exerts on the knife (site frame),
         # so pressing into tissue reads +Fx, and the knife's weight reads +Fz.
-        f, m = rm.force_adr, rm.torque_adr
-        return np.concatenate((d.sensordata[f:f + 3], d.sensordata[m:m + 3]))
+        sd = self._sensordata
+        f, m = self._force_adr, self._torque_adr
+        if m == f + 3:
+            return sd[f:f + 6].copy()
+        return np.concatenate((sd[f:f + 3], sd[m:m + 3]))
 
     def ground_truth(self) -> GroundTruth:
         rm, d = self._rm, self._data
         assert rm is not None and d is not None
-        force, ncon = rm.knife_contact_force(d)
-        pos = np.array([d.qpos[rm.tool_qpos], d.qpos[rm.tissue_qpos]])
-        vel = np.array([d.qvel[rm.tool_dof], d.qvel[rm.tissue_dof]])
-        knife_y_in_phantom = -pos[TISSUE_AXIS]
+        # the knife's contact sensor: what rm.knife_contact_force(d) sums in Python, computed in the step
+        c = self._contact_adr
+        ncon, force = self._sensordata[c:c + 2].tolist()
+        qpos, qvel = self._qpos, self._qvel
+        x_tool, x_tissue = qpos.item(rm.tool_qpos), qpos.item(rm.tissue_qpos)
+        pos = np.array([x_tool, x_tissue])
+        vel = np.array([qvel.item(rm.tool_dof), qvel.item(rm.tissue_dof)])
+        knife_y_in_phantom = -x_tissue
         indentation = 0.0
-        if abs(knife_y_in_phantom) <= self.rig.phantom.width_m / 2:
-            indentation = max(0.0, pos[TOOL_AXIS] - self.rig.contact_travel_m)
+        if abs(knife_y_in_phantom) <= self._half_width_m:
+            indentation = max(0.0, x_tool - self._contact_travel_m)
         return GroundTruth(
             contact_force_N=float(force), indentation_m=float(indentation),
-            deformation_pct=deformation_from_loss_pct(area_loss_m2(d.qpos[rm.column_qpos], self._pitch_m),
+            deformation_pct=deformation_from_loss_pct(area_loss_m2(self._columns_view(), self._pitch_m),
                                                       self._reference_loss_m2),
             axis_position_m=pos, axis_velocity_m_s=vel, wrench_true=self._true_wrench(d), in_contact=ncon > 0,
         )
 
-    def _make_sample(self, mean_current_A: np.ndarray, with_image: bool, with_truth: bool = True) -> Sample:
+    def _columns_view(self) -> np.ndarray:
+        """The columns' displacements (m): a view of qpos when they are contiguous, else a copy."""
+        rm = self._rm
+        assert rm is not None
+        sl = rm.column_qpos_slice
+        return self._qpos[sl] if sl is not None else self._qpos[rm.column_qpos]
+
+    def _make_sample(self, mean_current0_A: float, mean_current1_A: float, with_image: bool,
+                     with_truth: bool = True, t_s: float | None = None) -> Sample:
         d = self._data
         rm = self._rm
         assert d is not None and rm is not None
-        self._counts = (encoder_counts(d.qpos[rm.tool_qpos], self.rig.tool_axis),
-                        encoder_counts(d.qpos[rm.tissue_qpos], self.rig.tissue_axis))
-        counts = np.array(self._counts, dtype=np.int64)
+        qpos = self._qpos
+        m0, m1 = self._m_per_inc
+        # sensors.encoder_counts, inlined (the same division)
+        counts = (math.floor(qpos.item(rm.tool_qpos) / m0 + 1e-9), math.floor(qpos.item(rm.tissue_qpos) / m1 + 1e-9))
+        self._counts = counts
         d0, d1 = self.drives
-        status = {
-            "fault": [d0.fault, d1.fault],
-            "following_error_m": [d0.following_error_m, d1.following_error_m],
-            "position_ref_m": [d0.position_ref_m, d1.position_ref_m],
-            "target_reached": [d0.target_reached, d1.target_reached],
-            "ft_status": self.ft.last_status,
-        }
+        f0, e0, r0, t0 = d0.status_values()
+        f1, e1, r1, t1 = d1.status_values()
+        ft = self.ft
+        status = {"fault": [f0, f1], "following_error_m": [e0, e1], "position_ref_m": [r0, r1],
+                  "target_reached": [t0, t1], "ft_status": ft.last_status}
         return Sample(
-            t_s=float(d.time), encoder_counts=counts,
-            motor_current_mA=self.current_readout.measure(mean_current_A),
-            wrench=self.ft.last.copy(), wrench_t_s=float(self.ft.last_t_s), wrench_fresh=self._wrench_fresh,
+            t_s=float(d.time) if t_s is None else t_s, encoder_counts=np.array(counts, dtype=np.int64),
+            motor_current_mA=self.current_readout.measure(mean_current0_A, mean_current1_A),
+            wrench=ft.last.copy(), wrench_t_s=float(ft.last_t_s), wrench_fresh=self._wrench_fresh,
             image=self.render() if with_image else None, truth=self.ground_truth() if with_truth else None,
             status=status,
         )

@@ -20,7 +20,8 @@ from haptic_env.params import RigParams
 
 def area_loss_m2(column_displacements_m: np.ndarray, pitch_m: float) -> float:
     """Top-view area lost by the phantom (m^2) for the given column displacements (m)."""
-    return float(np.sum(column_displacements_m) * pitch_m)
+    # np.add.reduce is what np.sum runs, without its Python-level dispatch (the backend calls this per step)
+    return float(np.add.reduce(np.asarray(column_displacements_m, dtype=float)) * pitch_m)
 
 
 @functools.lru_cache(maxsize=32)

@@ -21,6 +21,8 @@ from haptic_env.sim.motor import CurrentLoop
 
 FAULT_FOLLOWING_ERROR = 0x8611
 FAULT_SOFTWARE_LIMIT = 0x8A82
+_PROFILE_POSITION = DriveMode.PROFILE_POSITION  # module constants: one lookup less per servo period
+_CYCLIC_POSITION = DriveMode.CYCLIC_POSITION
 
 
 class AxisDrive:
@@ -33,12 +35,14 @@ class AxisDrive:
         self.rad_per_inc = 2.0 * math.pi / axis.increments_per_motor_rev
         inertia = motor.rotor_inertia_kg_m2 + load_inertia_kg_m2
         self.inertia = inertia
+        self.torque_constant = motor.torque_constant_Nm_A
         gains = cascade_gains(inertia, motor.torque_constant_Nm_A, drive.velocity_bandwidth_Hz,
                               drive.position_bandwidth_Hz, drive.velocity_integral_ratio)
         self.cascade = CascadeController(gains, dt_s, drive.current_limit_A, inertia, motor.torque_constant_Nm_A)
         self.current_loop = CurrentLoop(motor, drive, dt_s)
         self.observer = TrackingObserver(drive.observer_bandwidth_Hz, dt_s)
         self.lower_rad = axis.lower_limit_m * self.rad_per_m
+        self._target_lo, self._target_hi = axis.lower_limit_m - 1e-12, axis.upper_limit_m + 1e-12  # check_target's
         self.upper_rad = axis.upper_limit_m * self.rad_per_m
         self.reset()
 
@@ -62,6 +66,8 @@ class AxisDrive:
 
     # ----------------------------------------------------------------- commands (carriage metres)
     def check_target(self, position_m: float, name: str) -> None:
+        if self._target_lo <= position_m <= self._target_hi:
+            return  # within the limits (and finite): the per-period case
         if not math.isfinite(position_m):
             raise ValueError(f"{name} axis target must be finite, got {position_m!r}")
         lo, hi = self.axis.lower_limit_m, self.axis.upper_limit_m
@@ -138,33 +144,44 @@ class AxisDrive:
         encoder_counts: quantised shaft angle (increments); speed_rad_s_true: the shaft speed, used only
         for the winding's back-EMF (physics, not a measurement).
         """
-        self.time += self.dt_s
+        self.time = t = self.time + self.dt_s
         angle = encoder_counts * self.rad_per_inc
         # a pure tracking loop: a torque feed-forward without a load estimate would read a pushing
         # motor that stands still as moving, and stall the axis short of its target against tissue
         velocity_est = self.observer.update(angle)
-        if self.mode is DriveMode.CYCLIC_VELOCITY and self.quick_stop_from is None:
+        mode = self.mode
+        if self.quick_stop_from is not None or mode is _PROFILE_POSITION:
+            pos_ref, vel_ref, acc_ref = self._reference()
+        elif mode is _CYCLIC_POSITION:
+            # _reference() in CSP, written out: the servo's path in teleoperation and in the envs
+            span = self.csp_to - self.csp_from
+            frac = (t - self.csp_t0) / self.csp_period
+            if frac < 0.0:
+                frac = 0.0
+            elif frac > 1.0:
+                frac = 1.0
+            pos_ref, vel_ref, acc_ref = self.csp_from + frac * span, span / self.csp_period, 0.0
+        else:
             # velocity loop only; the software limit stops the move, as the drive's 0x607D does
             if (angle <= self.lower_rad and self.velocity_target < 0) or \
                     (angle >= self.upper_rad and self.velocity_target > 0):
                 self.position_ref_rad, self.velocity_ref_rad_s = angle, velocity_est
                 self.quick_stop(FAULT_SOFTWARE_LIMIT)
+                pos_ref, vel_ref, acc_ref = self._reference()
             else:
                 self.position_ref_rad, self.velocity_ref_rad_s = angle, self.velocity_target
                 self.cascade.position_error = 0.0
-                current_ref = self.cascade.update(velocity_est, velocity_ref=self.velocity_target)
-                return self.motor.torque_constant_Nm_A * self.current_loop.update(current_ref, speed_rad_s_true)
-        pos_ref, vel_ref, acc_ref = self._reference()
+                current_ref = self.cascade.update(velocity_est, None, 0.0, self.velocity_target)
+                return self.torque_constant * self.current_loop.update(current_ref, speed_rad_s_true)
         self.position_ref_rad, self.velocity_ref_rad_s = pos_ref, vel_ref
-        current_ref = self.cascade.update(velocity_est, position_meas=angle, position_ref=pos_ref,
-                                          velocity_ref=vel_ref, acceleration_ref=acc_ref)
-        following = abs(self.cascade.position_error)
+        cascade = self.cascade
+        current_ref = cascade.update(velocity_est, angle, pos_ref, vel_ref, acc_ref)
+        following = abs(cascade.position_error)
         if following > self.max_following_error_rad:
             self.max_following_error_rad = following
         if following > self.params.following_error_window_inc * self.rad_per_inc and self.quick_stop_from is None:
             self.quick_stop(FAULT_FOLLOWING_ERROR)
-        current = self.current_loop.update(current_ref, speed_rad_s_true)
-        return self.motor.torque_constant_Nm_A * current
+        return self.torque_constant * self.current_loop.update(current_ref, speed_rad_s_true)
 
     # ----------------------------------------------------------------- read-outs
     @property
@@ -183,6 +200,14 @@ class AxisDrive:
     @property
     def max_following_error_m(self) -> float:
         return self.max_following_error_rad / self.rad_per_m
+
+    def status_values(self) -> tuple[int | None, float, float, bool]:
+        """(fault, following_error_m, position_ref_m, target_reached) in one call (the backend's status)."""
+        reached = True
+        if self.mode is _PROFILE_POSITION:
+            reached = self.profile is None or self.time >= self.profile.t_end
+        rpm = self.rad_per_m
+        return self.fault, self.cascade.position_error / rpm, self.position_ref_rad / rpm, reached
 
     @property
     def target_reached(self) -> bool:

@@ -107,11 +107,16 @@ class RigModel:
     tissue_dof: int
     column_qpos: np.ndarray
     column_y_m: np.ndarray
+    #: column_qpos as a slice when the columns' coordinates are contiguous (a view instead of a copy), else None
+    column_qpos_slice: slice | None
     knife_geom: int
     column_geom_lo: int
     column_geom_hi: int
     force_adr: int
     torque_adr: int
+    #: sensordata address of the knife's contact sensor: [number of contacts, net force (world x first), ...]
+    contact_adr: int
+    _force_buf: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6), repr=False, compare=False)
 
     @classmethod
     def build(cls, rig: RigParams) -> RigModel:
@@ -129,26 +134,39 @@ class RigModel:
             column_qpos=col_q, column_y_m=column_y_positions(rig.phantom),
             knife_geom=int(model.geom("knife_edge").id),
             column_geom_lo=min(col_geoms), column_geom_hi=max(col_geoms),
+            column_qpos_slice=(slice(int(col_q[0]), int(col_q[-1]) + 1)
+                               if np.array_equal(col_q, np.arange(col_q[0], col_q[0] + n)) else None),
             force_adr=int(model.sensor_adr[model.sensor("ft_force").id]),
             torque_adr=int(model.sensor_adr[model.sensor("ft_torque").id]),
+            contact_adr=int(model.sensor_adr[model.sensor("knife_contact").id]),
         )
 
     def knife_contact_force(self, data: mujoco.MjData) -> tuple[float, int]:
         """Net force of the phantom on the knife along the tool axis (N, positive resists insertion),
         summed over the knife's contacts with `mj_contactForce` (exact, as the tissue notes measured),
         and the number of those contacts."""
+        ncon = data.ncon
+        if ncon == 0:
+            return 0.0, 0
         total = 0.0
         n = 0
-        buf = np.zeros(6)
+        buf = self._force_buf
         kg = self.knife_geom
-        for i in range(data.ncon):
-            c = data.contact[i]
-            if c.geom1 == kg or c.geom2 == kg:
-                mujoco.mj_contactForce(self.model, data, i, buf)
-                # contact frame rows: normal, tangent1, tangent2; force acts on geom2 from geom1 along +normal
-                f_world = c.frame.reshape(3, 3).T @ buf[:3]
-                fx = f_world[0] if c.geom2 == kg else -f_world[0]
-                total -= fx
+        contacts = data.contact  # one struct-of-arrays view, not one wrapper object per contact
+        geoms = contacts.geom.tolist()
+        frames = contacts.frame.tolist()
+        contact_force = mujoco.mj_contactForce
+        model = self.model
+        for i in range(ncon):
+            g1, g2 = geoms[i]
+            if g1 == kg or g2 == kg:
+                contact_force(model, data, i, buf)
+                # contact frame rows: normal, tangent1, tangent2; force acts on geom2 from geom1 along +normal.
+                # World x of frame^T f, written out (the same products and sums as the 3x3 product)
+                fr = frames[i]
+                f0, f1, f2 = buf[:3].tolist()
+                fx = fr[0] * f0 + fr[3] * f1 + fr[6] * f2
+                total -= fx if g2 == kg else -fx
                 n += 1
         return total, n
 

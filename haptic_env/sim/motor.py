@@ -81,10 +81,10 @@ class CurrentLoop:
         Cm = sum(np.linalg.matrix_power(A1, k + 1) for k in range(self.n_sub))[0] / self.n_sub
         Dm = (sum(sum(np.linalg.matrix_power(A1, j) for j in range(k + 1)) for k in range(self.n_sub)) @ B1)[0] \
             / self.n_sub
-        self._An = [float(v) for v in An.ravel()]
-        self._Bn = [float(v) for v in Bn.ravel()]
-        self._Cm = [float(v) for v in Cm]
-        self._Dm = [float(v) for v in Dm]
+        self._An = tuple(float(v) for v in An.ravel())
+        self._Bn = tuple(float(v) for v in Bn.ravel())
+        self._Cm = tuple(float(v) for v in Cm)
+        self._Dm = tuple(float(v) for v in Dm)
         self.reset()
 
     def reset(self) -> None:
@@ -99,15 +99,19 @@ class CurrentLoop:
         lim = self.i_limit
         r = lim if current_ref_A > lim else (-lim if current_ref_A < -lim else current_ref_A)
         i, z = self.current, self.integrator
-        v0 = self.kp * (r - i) + z
-        if -self.v_max <= v0 <= self.v_max:
-            An, Bn, Cm, Dm = self._An, self._Bn, self._Cm, self._Dm
-            self.mean_current = Cm[0] * i + Cm[1] * z + Dm[0] * r + Dm[1] * speed_rad_s
-            self.current = An[0] * i + An[1] * z + Bn[0] * r + Bn[1] * speed_rad_s
-            self.integrator = An[2] * i + An[3] * z + Bn[2] * r + Bn[3] * speed_rad_s
+        kp, v_max = self.kp, self.v_max
+        v0 = kp * (r - i) + z
+        if -v_max <= v0 <= v_max:
+            a0, a1, a2, a3 = self._An
+            b0, b1, b2, b3 = self._Bn
+            c0, c1 = self._Cm
+            d0, d1 = self._Dm
+            self.mean_current = mean = c0 * i + c1 * z + d0 * r + d1 * speed_rad_s
+            self.current = i_end = a0 * i + a1 * z + b0 * r + b1 * speed_rad_s
+            self.integrator = z_end = a2 * i + a3 * z + b2 * r + b3 * speed_rad_s
             self.voltage = v0
-            if abs(self.kp * (r - self.current) + self.integrator) <= self.v_max:
-                return self.mean_current
+            if abs(kp * (r - i_end) + z_end) <= v_max:
+                return mean
             # the end of the step would saturate: redo it sub-period by sub-period
             self.current, self.integrator = i, z
         total = 0.0

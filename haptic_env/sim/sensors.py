@@ -34,16 +34,25 @@ class CurrentReadout:
 
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
-        self._block = np.empty((0, 2))
+        self._block: list[list[float]] = []
         self._k = 0
 
-    def measure(self, mean_current_A: np.ndarray) -> np.ndarray:
-        if self._k >= len(self._block):
-            self._block = self.rng.normal(0.0, self.noise_mA, size=(NOISE_BLOCK, 2))
-            self._k = 0
-        noisy = np.asarray(mean_current_A, dtype=float) * 1e3 + self._block[self._k]
-        self._k += 1
-        return np.round(noisy / self.resolution_mA) * self.resolution_mA
+    def measure(self, mean_current0_A: float, mean_current1_A: float) -> np.ndarray:
+        """The two axes' reported currents (mA, float[2]) for their mean currents over the period (A)."""
+        k = self._k
+        if k >= len(self._block):
+            # plain floats: the same numbers as the array rows, without numpy scalars in the per-step path
+            self._block = self.rng.normal(0.0, self.noise_mA, size=(NOISE_BLOCK, 2)).tolist()
+            k = 0
+        n0, n1 = self._block[k]
+        self._k = k + 1
+        res = self.resolution_mA
+        q0 = (mean_current0_A * 1e3 + n0) / res
+        q1 = (mean_current1_A * 1e3 + n1) / res
+        if math.isfinite(q0) and math.isfinite(q1):
+            # round() rounds half to even, as np.round does (only a -0.0 becomes +0.0)
+            return np.array([round(q0) * res, round(q1) * res])
+        return np.round(np.array([q0, q1])) * res
 
 
 class FTSensorModel:
@@ -58,6 +67,7 @@ class FTSensorModel:
         p = params
         self.noise_std = np.array([p.force_noise_N] * 3 + [p.torque_noise_Nm] * 3)
         self.range = np.array([p.force_range_N] * 3 + [p.torque_range_Nm] * 3)
+        self._range_list = self.range.tolist()
         drift = np.array([p.bias_drift_force_N_sqrt_s] * 3 + [p.bias_drift_torque_Nm_sqrt_s] * 3)
         self.drift_per_sample = drift * math.sqrt(self.period_s)
         self.reset(np.random.default_rng(0))
@@ -89,17 +99,28 @@ class FTSensorModel:
 
     def sample(self, wrench_true: np.ndarray) -> np.ndarray:
         """Take the due sample of the true wrench [Fx Fy Fz Mx My Mz]; returns the reading."""
-        if self._k >= len(self._noise):
+        k = self._k
+        if k >= len(self._noise):
             self._noise = self.noise_std * self.rng.normal(size=(NOISE_BLOCK, 6))
             self._drift = self.drift_per_sample * self.rng.normal(size=(NOISE_BLOCK, 6))
-            self._k = 0
-        self.bias += self._drift[self._k]
-        raw = self.crosstalk @ wrench_true + self.bias + self._noise[self._k]
-        self._k += 1
-        over = np.abs(raw) > self.range
-        self.last = np.clip(raw, -self.range, self.range)
-        self.last_status = FT_STATUS_OVERRANGE if over.any() else 0
+            k = 0
+        self.bias += self._drift[k]
+        # raw = C w + b + n, in place (the same operations in the same order)
+        raw = self.crosstalk @ wrench_true
+        raw += self.bias
+        raw += self._noise[k]
+        self._k = k + 1
+        # |raw| > range on plain floats (6 channels); the clip to [-range, range] only when a channel is over
+        over = False
+        for v, r in zip(raw.tolist(), self._range_list, strict=True):
+            if v > r or v < -r:
+                over = True
+                break
+        if over:
+            np.clip(raw, -self.range, self.range, out=raw)
+        self.last = raw
+        self.last_status = FT_STATUS_OVERRANGE if over else 0
         self.last_t_s = self.next_sample_s
         self.next_sample_s += self.period_s
         self.n_samples += 1
-        return self.last
+        return raw

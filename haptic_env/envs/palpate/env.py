@@ -13,6 +13,8 @@ Observation: the 13 base entries plus
   15 largest stiffness estimated so far / 250 N/m
   16 phantom coordinate of that probe / 10 mm
   17 smallest stiffness estimated so far / 250 N/m
+  18 stiffness contrast: largest / smallest - 1 (0 until two probes are finished; clipped to 1)
+  19 finished probes (contact over, stiffness estimated) / 10 * 2 - 1
 Reward: -0.01 per step, -0.5 per probe, +10 for a correct declaration (presence right and, if present,
 within half the inclusion's width plus 1 mm), -10 for a wrong one or for running out of time,
 -(max(0, F - 0.8 F_limit) / F_limit)^2 per step.
@@ -34,7 +36,7 @@ from haptic_env.params import InclusionParams
 
 
 class PalpateEnv(RigEnv):
-    n_task_obs = 5
+    n_task_obs = 7
     # a damper-free fit shows a deeper inclusion's stiffening; a 0.4 N onset fit finalises each contact
     # during its loading (its later contact point is absorbed by the fit's force offset)
     estimator_options = {"stiffness_damping": False, "contact_fit_max_force_N": 0.4}
@@ -94,6 +96,7 @@ class PalpateEnv(RigEnv):
         self.probes = 0
         self._was_in_contact = False
         self.k_max, self.k_max_at_m, self.k_min = 0.0, 0.0, math.inf
+        self.finished_probes = 0  # probes whose stiffness estimate is known
         self._contact_k = math.nan
         self._contact_y = 0.0
 
@@ -102,8 +105,10 @@ class PalpateEnv(RigEnv):
 
     def _task_obs(self) -> np.ndarray:
         k_min = 0.0 if not math.isfinite(self.k_min) else self.k_min
+        contrast = self.k_max / k_min - 1.0 if self.finished_probes >= 2 and k_min > 0 else 0.0
         return np.array([self.probes / 10 * 2 - 1, self._t_s / self.max_episode_s * 2 - 1,
-                         self.k_max / STIFFNESS_SCALE_N_M, self.k_max_at_m / 0.010, k_min / STIFFNESS_SCALE_N_M])
+                         self.k_max / STIFFNESS_SCALE_N_M, self.k_max_at_m / 0.010, k_min / STIFFNESS_SCALE_N_M,
+                         contrast, self.finished_probes / 10 * 2 - 1])
 
     def _apply_action(self, action: np.ndarray) -> AxisSetpoints:
         return AxisSetpoints(DriveMode.CYCLIC_VELOCITY, float(action[0]) * self.v_max_m_s,
@@ -123,6 +128,7 @@ class PalpateEnv(RigEnv):
             if self._contact_k > self.k_max:
                 self.k_max, self.k_max_at_m = self._contact_k, self._contact_y
             self.k_min = min(self.k_min, self._contact_k)
+            self.finished_probes += 1
         self._was_in_contact = e.in_contact
         return reward
 
