@@ -53,6 +53,11 @@ N_BASE_OBS = 13
 STIFFNESS_SCALE_N_M = 250.0
 
 
+def velocity_scale_m_s(rig: RigParams) -> float:
+    """v_max (m/s): the profile velocity (200 rpm) at the carriage, the scale of velocity actions and observations."""
+    return rig.drive.profile_velocity_rad_s * rig.tool_axis.m_per_motor_rad
+
+
 class ObsMode(enum.Enum):
     STATE = "state"
     IMAGE = "image"
@@ -108,7 +113,7 @@ class RigEnv(gym.Env):
         self.max_episode_s = float(max_episode_s)
         self.image_size = int(image_size)
         self.vision_model = vision_model
-        self.v_max_m_s = self.rig.drive.profile_velocity_rad_s * self.rig.tool_axis.m_per_motor_rad
+        self.v_max_m_s = velocity_scale_m_s(self.rig)
         n_state = N_BASE_OBS + self.n_task_obs
         state_space = spaces.Box(-1.0, 1.0, shape=(n_state,), dtype=np.float32)
         image_space = spaces.Box(0, 255, shape=(3, self.image_size, self.image_size), dtype=np.uint8)

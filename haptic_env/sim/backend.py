@@ -203,7 +203,7 @@ class SimBackend(Backend):
             t += dt  # mj_step advances d.time by exactly this sum (read back below)
             current_sum0 += tool_loop.mean_current
             current_sum1 += tissue_loop.mean_current
-            if t >= ft.next_sample_s:
+            if ft.due(t):
                 ft.sample(self._true_wrench(d))
                 fresh = True
         self._wrench_fresh = fresh

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from haptic_env.envs.base import velocity_scale_m_s
+from haptic_env.envs.palpate.env import LOCATION_SCALE_M, PROBE_COUNT_SCALE
 from haptic_env.params import RigParams
 
 # the observation's entries this demonstrator reads (see haptic_env/envs/base.py and palpate/env.py)
@@ -51,7 +53,7 @@ class SparseScanDemonstrator:
         self.places_m = np.asarray(places_mm, dtype=float) * 1e-3
         self.tool_travel_m = rig.tool_axis.travel_m
         self.half_tissue_m = rig.tissue_axis.travel_m / 2
-        self.v_max_m_s = rig.drive.profile_velocity_rad_s * rig.tool_axis.m_per_motor_rad
+        self.v_max_m_s = velocity_scale_m_s(rig)
         self.depth_target_m = rig.contact_travel_m + depth_mm * 1e-3
         self.safe_m = rig.contact_travel_m - clearance_mm * 1e-3
         self.ratio, self.align_m, self.gain = ratio, align_mm * 1e-3, gain
@@ -65,8 +67,8 @@ class SparseScanDemonstrator:
         o = np.asarray(obs, dtype=float)
         tool = (o[_TOOL] + 1) / 2 * self.tool_travel_m
         y = -o[_TISSUE] * self.half_tissue_m  # knife's phantom coordinate = minus the tissue position
-        probes = int(round((o[_PROBES] + 1) / 2 * 10))
-        finished = int(round((o[_FINISHED] + 1) / 2 * 10))
+        probes = int(round((o[_PROBES] + 1) / 2 * PROBE_COUNT_SCALE))
+        finished = int(round((o[_FINISHED] + 1) / 2 * PROBE_COUNT_SCALE))
         inside = tool > self.safe_m + 3e-4
         hold = self._p(self.safe_m - tool)
         if finished >= len(self.places_m):  # the scan is over: decide
@@ -75,7 +77,7 @@ class SparseScanDemonstrator:
                 return np.array([0.0, 0.0, 1.0, -1.0], np.float32)
             if inside:  # leave the tissue before moving sideways
                 return np.array([-1.0, 0.0, -1.0, -1.0], np.float32)
-            err = o[_K_MAX_AT] * 0.010 - y
+            err = o[_K_MAX_AT] * LOCATION_SCALE_M - y
             if abs(err) > self.align_m:
                 return np.array([hold, -self._p(err), -1.0, -1.0], np.float32)
             return np.array([0.0, 0.0, 1.0, 1.0], np.float32)

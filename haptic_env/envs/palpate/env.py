@@ -34,6 +34,9 @@ from haptic_env.backends import make_backend
 from haptic_env.envs.base import STIFFNESS_SCALE_N_M, RigEnv
 from haptic_env.params import InclusionParams
 
+PROBE_COUNT_SCALE = 10  # probe counts are observed as count / PROBE_COUNT_SCALE * 2 - 1
+LOCATION_SCALE_M = 0.010  # phantom coordinates are observed as y / LOCATION_SCALE_M
+
 
 class PalpateEnv(RigEnv):
     n_task_obs = 7
@@ -106,9 +109,9 @@ class PalpateEnv(RigEnv):
     def _task_obs(self) -> np.ndarray:
         k_min = 0.0 if not math.isfinite(self.k_min) else self.k_min
         contrast = self.k_max / k_min - 1.0 if self.finished_probes >= 2 and k_min > 0 else 0.0
-        return np.array([self.probes / 10 * 2 - 1, self._t_s / self.max_episode_s * 2 - 1,
-                         self.k_max / STIFFNESS_SCALE_N_M, self.k_max_at_m / 0.010, k_min / STIFFNESS_SCALE_N_M,
-                         contrast, self.finished_probes / 10 * 2 - 1])
+        return np.array([self.probes / PROBE_COUNT_SCALE * 2 - 1, self._t_s / self.max_episode_s * 2 - 1,
+                         self.k_max / STIFFNESS_SCALE_N_M, self.k_max_at_m / LOCATION_SCALE_M,
+                         k_min / STIFFNESS_SCALE_N_M, contrast, self.finished_probes / PROBE_COUNT_SCALE * 2 - 1])
 
     def _apply_action(self, action: np.ndarray) -> AxisSetpoints:
         return AxisSetpoints(DriveMode.CYCLIC_VELOCITY, float(action[0]) * self.v_max_m_s,
