@@ -203,13 +203,15 @@ BENCHMARKS.append(bench_can)
 
 def bench_teleop(quick: bool) -> dict[str, float]:
     """Simulated seconds per wall second of the delayed position-force loop on the rig at 1 kHz
-    (kf = 2, 100 ms round trip, ecoflex10, contact force fed back), the slave's reset not counted."""
+    (kf = 2, 100 ms round trip, ecoflex10, contact force fed back), the slave's reset not counted; the median
+    of three 6 s runs after a warm-up run."""
     from experiments.delay_sweep import simulate_point
 
     task = {"tissue": "ecoflex10", "arch": "pf", "gain": 2.0, "delay_ms": 100, "duration_s": 2.0 if quick else 6.0,
             "source": "truth", "seed": 0, "keep": False}
-    out = simulate_point(task)
-    return {"teleop_realtime_factor": out["sim_s"] / out["wall_s"]}
+    simulate_point(task)  # the first call builds and calibrates the rig (cached per process, not counted)
+    outs = [simulate_point(task) for _ in range(1 if quick else 3)]
+    return {"teleop_realtime_factor": statistics.median(o["sim_s"] / o["wall_s"] for o in outs)}
 
 
 BENCHMARKS.append(bench_teleop)
