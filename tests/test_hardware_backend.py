@@ -1,9 +1,12 @@
 """The CAN backend on the emulated rig: same Samples as the simulation, faults stop the drives, replay,
 crash-safe recording, drives disabled after exceptions, force profiles matching the simulation."""
 
+import csv
+import io
 import json
 import math
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -11,8 +14,10 @@ import textwrap
 import time
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
+from can.io.asc import ASCWriter
 
 from haptic_env.backend import AxisSetpoints, DriveMode
 from haptic_env.backends import make_backend
@@ -20,7 +25,7 @@ from haptic_env.hardware.backend import FAULTS, CanBackend, RigSafetyStop
 from haptic_env.hardware.bus_load import can_frame_bits
 from haptic_env.hardware.cia402 import DriveState
 from haptic_env.hardware.epos4_master import COMPACT_TPDOS, RPDO_CSP, pdo_bus_load_pct
-from haptic_env.hardware.recording import read_csv
+from haptic_env.hardware.recording import CanRecorder, CsvRecorder, read_csv
 from haptic_env.hardware.testing import fail_on_logged_errors
 from haptic_env.params import RigParams
 
@@ -215,3 +220,93 @@ def test_force_profiles_on_the_can_backend_match_the_simulation(tmp_path):
     for key in ("contact_position_mm", "mean_dwell_force_N", "force_step_N", "peak_force_N", "probe_duration_s"):
         assert can["ecoflex10"][key] == pytest.approx(sim["ecoflex10"][key], rel=0.05), key
     assert (tmp_path / "can" / "recording_ecoflex10" / "can.asc").exists()
+
+
+# ---------------------------------------------------------------------------------------- recording
+def _random_frames(n: int, seed: int = 1) -> list[can.Message]:
+    """Classic frames of every shape the recorder formats itself, and the kinds it leaves to python-can."""
+    rnd = random.Random(seed)
+    t0 = 1_700_000_000.123456
+    frames = []
+    for i in range(n):
+        kind, ext, dlc = rnd.random(), rnd.random() < 0.1, rnd.randint(0, 8)
+        ch = rnd.choice([None, "haptic-emulated-ab12", "can0", 3, "vcan", "x7f"])
+        ts = t0 + i * 0.0003 - (5.0 if rnd.random() < 0.01 else 0.0)  # a few stamped before the first frame
+        if kind < 0.02:
+            m = can.Message(timestamp=ts, is_error_frame=True, channel=ch)
+        elif kind < 0.04:
+            m = can.Message(timestamp=ts, arbitration_id=0x123, is_remote_frame=True, dlc=dlc, channel=ch)
+        elif kind < 0.05:
+            m = can.Message(timestamp=ts, arbitration_id=0x123, is_fd=True, data=bytes(range(12)), channel=ch)
+        else:
+            m = can.Message(timestamp=ts, arbitration_id=rnd.randint(0, 0x1FFFFFFF if ext else 0x7FF),
+                            is_extended_id=ext, data=bytes(rnd.randint(0, 255) for _ in range(dlc)),
+                            is_rx=rnd.random() < 0.5, channel=ch)
+        frames.append(m)
+    return frames
+
+
+def test_can_recorder_writes_python_cans_asc(tmp_path):
+    # oracle: python-can's ASCWriter fed the same frames; the files differ only in the header's wall-clock date
+    frames = _random_frames(3000)
+    ref = ASCWriter(str(tmp_path / "ref.asc"))
+    for m in frames:
+        ref.on_message_received(m)
+    ref.stop()
+    rec = CanRecorder(tmp_path / "rec.asc", batch=97)  # several batches, and a flush by size
+    assert rec._asc  # the recorder's own formatter is the one under test
+    for m in frames:
+        rec.on_message_received(m)
+    rec.stop()
+    a = (tmp_path / "ref.asc").read_text().splitlines()
+    b = (tmp_path / "rec.asc").read_text().splitlines()
+    assert a[0].startswith("date ") and b[0].startswith("date ")
+    assert a[1:] == b[1:]
+    back = list(can.LogReader(str(tmp_path / "rec.asc")))
+    assert len(back) == len(frames)
+    classic = [(m.arbitration_id, bytes(m.data), m.is_rx) for m in frames if not (m.is_error_frame or m.is_fd)]
+    assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in back if not (m.is_error_frame or m.is_fd)] == classic
+
+
+def test_can_recorder_flushes_within_flush_s(tmp_path):
+    # what a killed run leaves: every frame older than flush_s is in the file (python-can reads it back)
+    for fmt in ("asc", "blf"):
+        rec = CanRecorder(tmp_path / f"can.{fmt}", flush_s=0.05)
+        frames = [can.Message(timestamp=time.time(), arbitration_id=0x181 + k % 2, data=bytes([k % 256] * 8),
+                              is_extended_id=False) for k in range(200)]
+        for m in frames[:100]:
+            rec.on_message_received(m)
+        time.sleep(0.06)
+        rec.on_message_received(frames[100])  # the first frame after flush_s writes everything so far
+        if fmt == "asc":
+            text = (tmp_path / "can.asc").read_text()
+            assert sum(1 for line in text.splitlines() if " d 8 " in line) == 101
+        else:
+            assert (tmp_path / "can.blf").stat().st_size > 0
+        for m in frames[101:]:
+            rec.on_message_received(m)
+        rec.stop()
+        back = list(can.LogReader(str(tmp_path / f"can.{fmt}")))
+        assert [(m.arbitration_id, bytes(m.data)) for m in back] == [(m.arbitration_id, bytes(m.data)) for m in frames]
+
+
+def test_csv_recorder_writes_what_csv_writes(tmp_path):
+    # oracle: the csv module on the rows with numpy floats converted to float (their exact repr)
+    rows = [[k, 0.1 * k, np.float64(1.0 / 3.0) * k, np.int64(7), True, "x", -0.0, 1e-300, float(k) ** 0.5]
+            for k in range(50)]
+    rec = CsvRecorder(tmp_path / "rec.csv", [f"c{i}" for i in range(9)], batch=7)
+    for r in rows:
+        rec.write(r)
+    rec.close()
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow([f"c{i}" for i in range(9)])
+    w.writerows([[float(v) if isinstance(v, float) else v for v in r] for r in rows])
+    assert (tmp_path / "rec.csv").read_bytes() == buf.getvalue().encode()
+    rows = [[k, np.float64(k) / 7.0, 0.1 * k] for k in range(20)]  # numbers only: read back exactly
+    rec = CsvRecorder(tmp_path / "num.csv", ("a", "b", "c"))
+    for r in rows:
+        rec.write(r)
+    rec.close()
+    back = read_csv(tmp_path / "num.csv")
+    assert back["b"] == [float(r[1]) for r in rows] and back["c"] == [r[2] for r in rows]

@@ -11,6 +11,7 @@ import threading
 import time
 
 import can
+import canopen
 import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from test_hardware_cia402 import NOTES_STATUSWORD
@@ -607,3 +608,97 @@ def test_fast_virtual_bus_delivers_what_python_cans_virtual_bus_does():
     finally:
         for bus in (rx, plain, fast):
             bus.shutdown()
+
+
+def test_fast_virtual_bus_receives_and_sends_frames_as_python_cans_virtual_bus():
+    # oracle: python-can's own VirtualBus on the same channel, receiving (recv with and without filters,
+    # timeouts) and sending (canopen's send_message frames, which `send_frame` builds without a sender copy)
+    channel = unique_channel("fastbus")
+    plain_tx = can.Bus(interface="virtual", channel=channel)
+    plain_rx = can.Bus(interface="virtual", channel=channel)
+    fast = FastVirtualBus(channel=channel)
+    try:
+        frames = [can.Message(arbitration_id=0x181, data=[1, 2, 0xAA], is_extended_id=False),
+                  can.Message(arbitration_id=0x80, data=[], is_extended_id=False),
+                  can.Message(arbitration_id=0x1ABCDE, data=bytes(8), is_extended_id=True)]
+        for msg in frames:
+            plain_tx.send(msg)
+        got = [fast.recv(1.0) for _ in frames]
+        expect = [plain_rx.recv(1.0) for _ in frames]
+        fields = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc", "data", "is_fd",
+                  "is_rx", "channel", "bitrate_switch", "error_state_indicator", "timestamp")
+        for a, b in zip(got, expect, strict=True):
+            assert all(getattr(a, f) == getattr(b, f) for f in fields), (a, b)
+        assert fast.recv(0.0) is None and plain_rx.recv(0.0) is None
+        t0 = time.monotonic()
+        assert fast.recv(0.05) is None
+        assert time.monotonic() - t0 >= 0.04  # a timeout waits, as python-can's recv
+        fast.set_filters([{"can_id": 0x181, "can_mask": 0x7FF, "extended": False}])
+        for msg in frames:
+            plain_tx.send(msg)
+        assert fast.recv(1.0).arbitration_id == 0x181 and fast.recv(0.05) is None  # BusABC's filter loop
+        fast.set_filters(None)
+        for _ in frames:
+            plain_rx.recv(1.0)
+        for can_id, data in ((0x281, b"\x37\x02"), (0x705, bytearray(b"\x05")), (0x80, b"")):
+            fast.send_frame(can_id, data)
+            a = plain_rx.recv(1.0)
+            plain_tx.send(can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data))
+            b = plain_rx.recv(1.0)
+            assert all(getattr(a, f) == getattr(b, f) for f in fields if f not in ("channel", "timestamp")), (a, b)
+            assert a.channel == channel and abs(a.timestamp - time.time()) < 5.0
+    finally:
+        for bus in (plain_tx, plain_rx, fast):
+            bus.shutdown()
+
+
+def test_lock_step_over_a_plain_canopen_network():
+    # another canopen Network (its notifier thread receives the TPDOs): `step` waits on the condition and
+    # every TPDO wakes it, so cycles take far less than the cycle timeout
+    channel = unique_channel("epos4")
+    with fail_on_logged_errors():
+        emu = Epos4RigEmulator(channel, (1, 2), IdealServoPlant(2)).start()
+        network = canopen.Network()
+        network.connect(interface="virtual", channel=channel)
+        master = Epos4Master(network, (1, 2))
+        try:
+            master.bring_up(DriveSettings(sync_period_s=0.001))
+            master.enable()
+            t0 = time.monotonic()
+            for k in range(50):
+                readings = master.cycle([1000 + k, 2000 + k], timeout_s=0.2)
+            assert time.monotonic() - t0 < 2.5  # 50 cycles; a missed wake-up costs the 0.2 s timeout each
+            assert [r.position_inc for r in readings] == [1049, 2049]
+            assert all(r.state is DriveState.OPERATION_ENABLED for r in readings)
+            assert master.stats.timeouts == 0
+        finally:
+            master.close()
+            network.disconnect()
+            emu.close()
+
+
+def test_interpolation_period_written_over_sdo_advances_the_plant():
+    # the emulator caches 0x60C2 between SYNCs: an SDO write of it must reach the next SYNC (oracle: the
+    # plant's clock advances by the period the master wrote)
+    with rig() as (emu, master):
+        t0 = emu.sim_time_s
+        master.step()
+        assert emu.sim_time_s - t0 == pytest.approx(0.001, abs=1e-12)
+        for d in master.drives:
+            d.reset()
+        master.network.sync.transmit()  # a SYNC in PRE-OPERATIONAL reads the period again
+        settings = DriveSettings(sync_period_s=0.002)
+        for d in master.drives:
+            d.configure(settings)
+            d.start()
+        t0 = emu.sim_time_s
+        for _ in range(5):
+            master.step()
+        assert emu.sim_time_s - t0 == pytest.approx(5 * 0.002, abs=1e-12)
+        for d in master.drives:
+            d.node.nmt.state = "PRE-OPERATIONAL"
+            d.node.sdo[0x60C2][2].raw = -4  # 2 x 10^-4 s
+            d.start()
+        t0 = emu.sim_time_s
+        master.step()
+        assert emu.sim_time_s - t0 == pytest.approx(0.0002, abs=1e-12)

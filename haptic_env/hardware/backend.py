@@ -160,23 +160,26 @@ class HostMotion:
         """The set-points (increments from home) to reach at t_s + period, the references (m), target reached."""
         t_end = t_s + self.period_s
         reached = [True, True]
+        ref_rad, rad_per_m = self.ref_rad, self.rad_per_m
         for k in range(2):
-            if self.mode[k] is DriveMode.PROFILE_POSITION:
+            mode = self.mode[k]
+            if mode is DriveMode.PROFILE_POSITION:
                 prof = self.profile[k]
                 if prof is None:
-                    self.ref_rad[k] = self.hold_rad[k]
+                    ref_rad[k] = self.hold_rad[k]
                 else:
-                    self.ref_rad[k] = prof(t_end).position
+                    ref_rad[k] = prof(t_end).position
                     reached[k] = t_end >= prof.t_end
-            elif self.mode[k] is DriveMode.CYCLIC_POSITION:
-                self.ref_rad[k] = self.csp_rad[k]
+            elif mode is DriveMode.CYCLIC_POSITION:
+                ref_rad[k] = self.csp_rad[k]
             else:
                 ax = self.axes[k]
-                ref = self.ref_rad[k] + self.velocity_rad_s[k] * self.period_s
-                lo, hi = ax.lower_limit_m * self.rad_per_m[k], ax.upper_limit_m * self.rad_per_m[k]
-                self.ref_rad[k] = min(max(ref, lo), hi)
-        inc = [int(round(self.ref_rad[k] / self.rad_per_inc[k])) for k in range(2)]
-        return inc, [self.ref_rad[k] / self.rad_per_m[k] for k in range(2)], reached
+                ref = ref_rad[k] + self.velocity_rad_s[k] * self.period_s
+                lo, hi = ax.lower_limit_m * rad_per_m[k], ax.upper_limit_m * rad_per_m[k]
+                ref_rad[k] = min(max(ref, lo), hi)
+        r0, r1 = self.rad_per_inc  # both axes unrolled: this runs every cycle
+        return [int(round(ref_rad[0] / r0)), int(round(ref_rad[1] / r1))], \
+            [ref_rad[0] / rad_per_m[0], ref_rad[1] / rad_per_m[1]], reached
 
 
 # ---------------------------------------------------------------------------------------- force monitor
@@ -243,7 +246,8 @@ class SampleAssembler:
         return (cycle - self.cycle0) * self.period_s
 
     def counts(self, c: CycleData) -> np.ndarray:
-        return np.array([c.position_inc(k) - self.home[k] for k in range(2)], dtype=np.int64)
+        v0, v1 = c.values[0], c.values[1]  # c.position_inc(k), without a call per axis
+        return np.array((v0[_POSITION] - self.home[0], v1[_POSITION] - self.home[1]), dtype=np.int64)
 
     def _track_faults(self, c: CycleData) -> None:
         """Active fault per drive: the last EMCY code (0 = error reset clears it)."""
@@ -274,7 +278,7 @@ class SampleAssembler:
             self.wrench_t_s = t_frame
         # per axis in plain floats: numpy's per-call overhead on 2-element arrays was a visible share of a cycle
         m0, m1 = self._m_per_inc
-        c0, c1 = int(counts[0]), int(counts[1])
+        c0, c1 = counts.tolist()
         p0, p1 = self.prev_counts
         pos0, pos1 = float(c0) * m0, float(c1) * m1
         self.prev_counts = (c0, c1)
@@ -291,13 +295,30 @@ class SampleAssembler:
             "ft_frames": len(frames),
             "cycle": c.cycle,
         }
-        currents = np.array([c.current_mA(0), c.current_mA(1)], dtype=float)
+        currents = np.array((c.current_mA(0), c.current_mA(1)), dtype=float)
         return Sample(t_s=t, encoder_counts=counts, motor_current_mA=currents, wrench=self.wrench.copy(),
                       wrench_t_s=float(self.wrench_t_s), wrench_fresh=bool(frames), image=image, truth=truth,
                       status=status)
 
 
 _STATE_NAMES: dict[int, str] = {}
+_POSITION = (0x6064, 0)
+_STATES: dict[int, DriveState | None] = {}
+
+
+def _state_of(statusword: int) -> DriveState | None:
+    """decode_statusword(sw), or None where it raises, memoised (two statuswords per cycle, few values)."""
+    try:
+        return _STATES[statusword]
+    except KeyError:
+        pass
+    try:
+        state: DriveState | None = decode_statusword(statusword)
+    except ValueError:
+        state = None
+    if len(_STATES) < 4096:
+        _STATES[statusword] = state
+    return state
 
 
 def _state_name(statusword: int) -> str:
@@ -315,11 +336,13 @@ def _state_name(statusword: int) -> str:
 
 def sample_row(s: Sample, force_N: float) -> list[Any]:
     st = s.status
-    return [st["cycle"], s.t_s, int(s.encoder_counts[0]), int(s.encoder_counts[1]), float(s.motor_current_mA[0]),
-            float(s.motor_current_mA[1]), *map(float, s.wrench), float(s.wrench_t_s), int(s.wrench_fresh),
-            float(st["position_ref_m"][0]), float(st["position_ref_m"][1]), float(st["following_error_m"][0]),
-            float(st["following_error_m"][1]), int(st["target_reached"][0]), int(st["target_reached"][1]),
-            int(st["statusword"][0]), int(st["statusword"][1]), float(force_N)]
+    # tolist() first: the same values, converted from Python numbers instead of one numpy scalar at a time
+    c0, c1 = s.encoder_counts.tolist()
+    i0, i1 = s.motor_current_mA.tolist()
+    ref, fe, reached, sw = st["position_ref_m"], st["following_error_m"], st["target_reached"], st["statusword"]
+    return [st["cycle"], s.t_s, int(c0), int(c1), float(i0), float(i1), *map(float, s.wrench.tolist()),
+            float(s.wrench_t_s), int(s.wrench_fresh), float(ref[0]), float(ref[1]), float(fe[0]), float(fe[1]),
+            int(reached[0]), int(reached[1]), int(sw[0]), int(sw[1]), float(force_N)]
 
 
 # ---------------------------------------------------------------------------------------- emulated rig
@@ -402,6 +425,7 @@ class CanBackend(Backend):
         self.emulated_truth = emulated_truth
         self.can_log_format = can_log_format
         self.node_ids = cfg.node_ids
+        self._axis_names = dict(zip(self.node_ids, AXIS_NAMES, strict=True))
         self.motion = HostMotion(self.rig, self.control_period_s)
         self.monitor = ForceMonitor(self.rig, calibration)
         self.assembler = SampleAssembler(self.rig, self.control_period_s, cfg.calibration.home_offset_inc,
@@ -571,7 +595,8 @@ class CanBackend(Backend):
         self._cycle = data.cycle
         self._t = self.assembler.t_s(data.cycle)
         readings = self._read_ft(data.cycle)
-        frames: list[FtFrame] = [(r.timestamp_us, r.status, tuple(float(v) for v in r.wrench)) for r in readings]
+        # tolist(): the same Python floats as float() of each element, in one call
+        frames: list[FtFrame] = [(r.timestamp_us, r.status, tuple(r.wrench.tolist())) for r in readings]
         for ts, st, w in frames:
             self.ft_recorder.write([data.cycle, ts, st, *w, 0.0])
         if self.camera is not None:
@@ -599,15 +624,12 @@ class CanBackend(Backend):
 
     def _check(self, data: CycleData, frames: list[FtFrame], force_N: float) -> str | None:
         cfg = self.config
-        names = dict(zip(self.node_ids, AXIS_NAMES, strict=True))
+        names = self._axis_names
         for f in data.emcy:
             if f.code:
                 return f"node {f.node_id} ({names[f.node_id]}): EMCY 0x{f.code:04X} {f.name}"
         for k, sw in enumerate(data.statuswords):
-            try:
-                state = decode_statusword(sw)
-            except ValueError:
-                state = None
+            state = _state_of(sw)
             if state is not DriveState.OPERATION_ENABLED:
                 fault = self.assembler.fault[k]
                 extra = f" (fault 0x{fault:04X} {fault_name(fault)})" if fault else ""

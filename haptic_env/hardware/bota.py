@@ -37,6 +37,7 @@ SINC_TICK_S = 19.53125e-6
 DEFAULT_BAUDRATE = 460800
 BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 230400: 3, 460800: 4}
 SINC_RANGE = (64, 4096)
+_HEADER_BYTE = bytes([FRAME_HEADER])
 
 
 # CRC-16/X-25 is the reflected form of CRC-CCITT: binascii.crc_hqx (the non-reflected XMODEM form, in C)
@@ -48,7 +49,7 @@ _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 
 def crc16_x25(data: bytes | bytearray | memoryview) -> int:
     """CRC-16/X-25: poly 0x1021 reflected, init 0xFFFF, xorout 0xFFFF (check "123456789" -> 0x906E)."""
-    crc = binascii.crc_hqx(bytes(data).translate(_REV8), 0xFFFF)
+    crc = binascii.crc_hqx((data if type(data) is bytes else bytes(data)).translate(_REV8), 0xFFFF)
     return ((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8]) ^ 0xFFFF
 
 
@@ -67,9 +68,8 @@ def encode_frame(wrench: Sequence[float], timestamp_us: int, temperature_C: floa
         raise ValueError(f"wrench must have 6 values, got {len(wrench)}")
     if not 0 <= status <= 0xFFFF:
         raise ValueError(f"status must be a U16, got {status!r}")
-    payload = PAYLOAD_STRUCT.pack(status, *(float(w) for w in wrench), int(timestamp_us) % 2**32,
-                                  float(temperature_C))
-    return bytes([FRAME_HEADER]) + payload + CRC_STRUCT.pack(crc16_x25(payload))
+    payload = PAYLOAD_STRUCT.pack(status, *map(float, wrench), int(timestamp_us) % 2**32, float(temperature_C))
+    return _HEADER_BYTE + payload + CRC_STRUCT.pack(crc16_x25(payload))
 
 
 @dataclass(frozen=True)

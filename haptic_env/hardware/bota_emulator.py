@@ -305,15 +305,20 @@ class BotaEmulator:
                 self._handle(c)
 
     def _frame(self, wrench: Sequence[float] | None = None, timestamp_us: int | None = None) -> bytes:
-        w = [float(v) for v in (self.wrench_source() if wrench is None else wrench)]
+        # map / zip / max of three: the same values as the element-wise loops they replace (one frame per
+        # simulated sensor sample, in the lock-step cycle)
+        w = list(map(float, self.wrench_source() if wrench is None else wrench))
         if len(w) != 6:
             raise ValueError(f"wrench_source must return 6 values, got {len(w)}")
-        out = [w[k] - self.offsets[k] for k in range(6)]
+        offsets = self.offsets
+        out = [a - b for a, b in zip(w, offsets, strict=True)] if len(offsets) == 6 else \
+            [w[k] - offsets[k] for k in range(6)]
         status = self.status_bits
-        if max(abs(v) for v in out[:3]) > self.range_N or max(abs(v) for v in out[3:]) > self.range_Nm:
+        if max(abs(out[0]), abs(out[1]), abs(out[2])) > self.range_N or \
+                max(abs(out[3]), abs(out[4]), abs(out[5])) > self.range_Nm:
             status |= BotaStatus.OVERRANGE
-        period_us = self.sinc_length * SINC_TICK_S * 1e6
         if timestamp_us is None:
+            period_us = self.sinc_length * SINC_TICK_S * 1e6
             timestamp_us = int(round(self.timestamp_start_us + self._frame_index * period_us))
         ts = timestamp_us % 2**32
         frame = encode_frame(out, ts, self.temperature_C, status)

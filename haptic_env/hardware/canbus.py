@@ -30,11 +30,12 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import can
 import canopen
+from can.bus import LOG as _BUS_LOG
 from can.interfaces.virtual import VirtualBus, channels_lock
 
 logger = logging.getLogger(__name__)
@@ -90,10 +91,29 @@ class BusReceiver:
     @contextlib.contextmanager
     def cycle(self) -> Iterator[BusReceiver]:
         """Park the thread and hold the bus for the caller (waits at most `poll_s` for a running receive)."""
-        self._parked_until = time.monotonic() + self.idle_s
-        with self._lock:
+        self.begin_cycle()
+        try:
             yield self
-            self._parked_until = time.monotonic() + self.idle_s
+        except BaseException:
+            self.abort_cycle()
+            raise
+        self.end_cycle()
+
+    # `cycle()` in three calls, for a loop that runs one cycle per millisecond (a generator-based context
+    # manager costs several microseconds): begin, then end after a cycle that completed, or abort
+    def begin_cycle(self) -> None:
+        """Park the thread and take the bus (waits at most `poll_s` for a running receive)."""
+        self._parked_until = time.monotonic() + self.idle_s
+        self._lock.acquire()
+
+    def end_cycle(self) -> None:
+        """Release the bus after a completed cycle; the thread stays parked for another `idle_s`."""
+        self._parked_until = time.monotonic() + self.idle_s
+        self._lock.release()
+
+    def abort_cycle(self) -> None:
+        """Release the bus after a cycle that raised."""
+        self._lock.release()
 
     def drain(self) -> None:
         """Dispatch every frame already received (inside `cycle()`)."""
@@ -164,16 +184,19 @@ class LockStepNetwork(canopen.Network):
         """Send one frame (taps first). Outside a cycle it wakes the receive thread for the answer."""
         if not self.bus:
             raise RuntimeError("Not connected to CAN bus")
-        msg = can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=bytes(data),
+        # bytearray(data): the frame's own copy, which can.Message keeps as it is (bytes would be copied again)
+        msg = can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=bytearray(data),
                           is_remote_frame=remote, is_rx=False, timestamp=time.time())
         for tap in self.taps:
             tap.on_message_received(msg)
         with self.send_lock:
             self.bus.send(msg)
         rx = self.receiver
-        if rx is not None and not self.in_cycle:
-            rx.wake()
-        self.check()
+        if rx is not None:
+            if not self.in_cycle:
+                rx.wake()
+            if rx.exception is not None:  # self.check(), inline (every frame)
+                self.check()
 
     def check(self) -> None:
         rx = self.receiver
@@ -204,23 +227,68 @@ class _Dispatcher:
 class FastVirtualBus(VirtualBus):
     """python-can's `virtual` bus, whose `send` copies each frame for each receiver with the `can.Message`
     constructor instead of `copy.deepcopy` (python-can's generic path, about 6 times slower); the copies
-    are the same (timestamp, channel, is_rx set as VirtualBus sets them)."""
+    are the same (timestamp, channel, is_rx set as VirtualBus sets them).
+
+    With an unbounded receive queue (`rx_queue_size=0`, the default) the queue is a `queue.SimpleQueue`
+    (put and get in C, no Python-level condition: about 10 times cheaper than `queue.Queue`, two or three
+    times per lock-step cycle), and `recv` without filters takes the frame straight from it (what
+    `BusABC.recv` does then, without its filter loop)."""
+
+    def __init__(self, channel: Any = None, receive_own_messages: bool = False, rx_queue_size: int = 0,
+                 **kwargs: Any) -> None:
+        super().__init__(channel=channel, receive_own_messages=receive_own_messages, rx_queue_size=rx_queue_size,
+                         **kwargs)
+        if rx_queue_size <= 0:
+            with channels_lock:
+                fast: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+                self.channel[self.channel.index(self.queue)] = fast  # type: ignore[call-overload]
+                self.queue = fast  # type: ignore[assignment]
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._filters is not None:
+            return super().recv(timeout)
+        self._check_if_open()
+        if timeout == 0.0 and self.queue.empty():  # the usual poll of an empty queue, without raising Empty
+            return None
+        try:
+            msg = self.queue.get(True, timeout)
+        except queue.Empty:
+            return None
+        if _BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
+            _BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+        return msg
+
+    def send_frame(self, arbitration_id: int, data: bytes | bytearray) -> None:
+        """`send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=arbitration_id > 0x7FF))`
+        (what canopen's `Network.send_message` sends) without building the sender's Message: the receivers'
+        copies are the same. For an emulated node, which keeps no reference to what it sent."""
+        self._check_if_open()
+        timestamp = 0.0 if self.preserve_timestamps else time.time()
+        extended = arbitration_id > 0x7FF
+        channel_id = self.channel_id
+        dlc = len(data)
+        self._fan_out(lambda is_rx: can.Message(timestamp=timestamp, arbitration_id=arbitration_id,
+                                                is_extended_id=extended, channel=channel_id, dlc=dlc,
+                                                data=bytearray(data), is_rx=is_rx), None)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
-        data = bytes(msg.data)
+        data = msg.data
+        self._fan_out(lambda is_rx: can.Message(
+            timestamp=timestamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame, channel=self.channel_id,
+            dlc=msg.dlc, data=bytearray(data), is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator), timeout)
+
+    def _fan_out(self, copy_for: Callable[[bool], can.Message], timeout: float | None) -> None:
+        """Put one copy (``copy_for(is_rx)``) in every other receiver's queue, as python-can's VirtualBus."""
         all_sent = True
         for bus_queue in list(self.channel):
             if bus_queue is self.queue and not self.receive_own_messages:
                 continue
-            copy = can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
-                               is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                               is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
-                               data=bytearray(data), is_fd=msg.is_fd, is_rx=bus_queue is not self.queue,
-                               bitrate_switch=msg.bitrate_switch, error_state_indicator=msg.error_state_indicator)
             try:
-                bus_queue.put(copy, block=True, timeout=timeout)
+                bus_queue.put(copy_for(bus_queue is not self.queue), block=True, timeout=timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:

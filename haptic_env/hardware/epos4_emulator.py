@@ -46,6 +46,7 @@ SYNC started, i.e. what `Backend.read()` should return after one control period.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import struct
@@ -61,7 +62,7 @@ from canopen import LocalNode
 from canopen.objectdictionary.datatypes import INTEGER_TYPES, SIGNED_TYPES
 from canopen.sdo import SdoAbortedError
 
-from .canbus import DirectVirtualBus
+from .canbus import DirectVirtualBus, FastVirtualBus
 from .cia402 import (
     CW_HALT,
     CW_NEW_SETPOINT,
@@ -106,6 +107,16 @@ STOPPED = "STOPPED"
 
 RpdoClock = Literal["wall", "sync"]
 
+# the objects the SYNC handler writes each period, with the range of the values it writes (clipped)
+_PUBLISH_RANGES = tuple((k, _INT32_MIN, _INT32_MAX) for k in ((0x6064, 0), (0x606C, 0), (0x30D1, 1), (0x30D1, 2),
+                                                            (0x30D0, 0))) + \
+    tuple((k, _INT16_MIN, _INT16_MAX) for k in ((0x30D2, 1), (0x6077, 0)))
+_PUBLISH_KEYS = tuple(k for k, _, _ in _PUBLISH_RANGES)
+_MOTION_RANGES = (((0x6062, 0), _INT32_MIN, _INT32_MAX), ((0x60F4, 0), _INT32_MIN, _INT32_MAX))
+_MOTION_KEYS = tuple(k for k, _, _ in _MOTION_RANGES)
+_MODE_DISPLAY, _TARGET_POSITION, _FE_WINDOW = (0x6061, 0), (0x607A, 0), (0x6065, 0)
+_LIMIT_MIN, _LIMIT_MAX = (0x607D, 1), (0x607D, 2)
+
 
 @dataclass(frozen=True)
 class PdoConfig:
@@ -118,14 +129,33 @@ class PdoConfig:
     event_timer_ms: int
     entries: tuple[tuple[int, int, int], ...]  # (index, subindex, bits)
 
-    @property
-    def n_bytes(self) -> int:
+    @functools.cached_property
+    def n_bytes(self) -> int:  # cached: checked for every RPDO received (the dataclass is frozen)
         return sum(bits for _, _, bits in self.entries) // 8
 
 
 def _clip(value: float, lo: int, hi: int) -> int:
     v = round(value)
     return int(lo if v < lo else hi if v > hi else v)
+
+
+class _EmulatorNetwork(canopen.Network):
+    """The emulator's canopen `Network`: on one of our virtual buses a data frame goes out through
+    `FastVirtualBus.send_frame` (the receivers get the same frames, without a sender-side Message that
+    nobody keeps: two or three frames per SYNC)."""
+
+    _fast_bus: object = None  # the last bus found to be a FastVirtualBus (isinstance on an ABC is slow)
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        bus = self.bus
+        if bus is not None and bus is not self._fast_bus and isinstance(bus, FastVirtualBus):
+            self._fast_bus = bus
+        if bus is not None and bus is self._fast_bus and not remote and type(data) in (bytes, bytearray):
+            with self.send_lock:
+                bus.send_frame(can_id, data)  # type: ignore[union-attr]
+            self.check()
+        else:
+            super().send_message(can_id, data, remote)
 
 
 class _EmulatedLocalNode(LocalNode):
@@ -214,12 +244,19 @@ class Epos4DriveEmulator:
         self._dirty: set[tuple[int, int]] = set()  # keys of _vals not yet packed into the data store
         self._packers: dict[tuple[int, int], object] = {}
         self._tpdo_codecs: dict[int, tuple[struct.Struct, tuple[tuple[int, int], ...]] | None] = {}
+        self._rpdo_codecs: dict[int, tuple[struct.Struct, tuple[tuple[int, int, int, int], ...]] | None] = {}
+        # whether the objects written every SYNC take `_set`'s fast path (`_plain`; None: not known yet)
+        self._publish_plain: bool | None = None
+        self._motion_plain: bool | None = None
+        self._statusword_plain: bool | None = None
         self.node = _EmulatedLocalNode(node_id, self.od, self)
         self.node.add_write_callback(self._validate_write)
         self.sm = Cia402StateMachine(quick_stop_option=6)
         self._cw = 0
         self._rpdos: list[PdoConfig] = []
         self._tpdos: list[PdoConfig] = []
+        self._event_tpdos: list[PdoConfig] = []
+        self._sync_tpdos: list[PdoConfig] = []
         self._subscribed_rpdo: dict[int, object] = {}
         self._subscribed_hb: dict[int, object] = {}
         self._pending: dict[int, bytes] = {}
@@ -237,6 +274,7 @@ class Epos4DriveEmulator:
         self._limit_active = False
         self._following_error_flag = False
         self._last_feedback = AxisFeedback(0.0, 0.0, 0.0)
+        self._csp_command: AxisCommand | None = None  # the last CSP command (reused while the target holds)
         self._qs_holding = False
         self._booted = False
         #: False stops this drive's heartbeat producer (fault injection: a drive whose CANopen stack hangs)
@@ -285,23 +323,30 @@ class Epos4DriveEmulator:
         return p
 
     def _set(self, index: int, subindex: int, value: int) -> None:
-        key = (index, subindex)
-        p = self._packers.get(key, False)
-        if p is False:
-            p = self._packer(key)
-        if p is None:
-            self._store_raw(index, subindex, self._obj(index, subindex).encode_raw(value))
-            return
-        # ODVariable.encode_raw for an integer, deferred: the value is packed into the data store when the
-        # store is read (20 writes per drive and SYNC, almost never read over SDO)
-        _st, od_lo, od_hi, lo, hi = p
-        value = int(value)
-        if (od_lo is not None and value < od_lo) or (od_hi is not None and value > od_hi):
-            logger.warning("Value %d of 0x%04X:%02X is outside [%s, %s]", value, index, subindex, od_lo, od_hi)
-        if not lo <= value <= hi:
-            raise ValueError(f"Value {value} does not fit 0x{index:04X}:{subindex:02X}")
-        self._vals[key] = value
-        self._dirty.add(key)
+        self._set_ints(((index, subindex), value))
+
+    def _set_ints(self, *items: tuple[tuple[int, int], int]) -> None:
+        """`_set` for each ((index, subindex), value) in turn (one call for the values of one SYNC step)."""
+        packers, vals, dirty = self._packers, self._vals, self._dirty
+        for key, value in items:
+            if key[0] == 0x60C2:
+                self.rig._period_s = None
+            p = packers.get(key, False)
+            if p is False:
+                p = self._packer(key)
+            if p is None:
+                self._store_raw(key[0], key[1], self._obj(*key).encode_raw(value))
+                continue
+            # ODVariable.encode_raw for an integer, deferred: the value is packed into the data store when
+            # the store is read (20 writes per drive and SYNC, almost never read over SDO)
+            _st, od_lo, od_hi, lo, hi = p
+            value = int(value)
+            if (od_lo is not None and value < od_lo) or (od_hi is not None and value > od_hi):
+                logger.warning("Value %d of 0x%04X:%02X is outside [%s, %s]", value, key[0], key[1], od_lo, od_hi)
+            if not lo <= value <= hi:
+                raise ValueError(f"Value {value} does not fit 0x{key[0]:04X}:{key[1]:02X}")
+            vals[key] = value
+            dirty.add(key)
 
     def _flush_store(self) -> None:
         """Pack the values `_set` deferred into the data store (under the lock)."""
@@ -317,6 +362,8 @@ class Epos4DriveEmulator:
 
     def _store_raw(self, index: int, subindex: int, raw: bytes) -> None:
         """Store bytes (an RPDO field, as they came); the value is decoded when read."""
+        if index == 0x60C2:
+            self.rig._period_s = None
         self.node.data_store.setdefault(index, {})[subindex] = raw
         key = (index, subindex)
         self._vals.pop(key, None)
@@ -379,6 +426,7 @@ class Epos4DriveEmulator:
 
     def _reset(self, application: bool) -> None:
         self.node.nmt.stop_heartbeat()
+        self.rig._period_s = None
         self._flush_store()
         self._vals.clear()
         if application:
@@ -442,7 +490,12 @@ class Epos4DriveEmulator:
         network = self.rig.network
         self._rpdos = [self._read_pdo(0x1400 + n, 0x1600 + n, n + 1) for n in range(4)]
         self._tpdos = [self._read_pdo(0x1800 + n, 0x1A00 + n, n + 1) for n in range(4)]
+        # the valid TPDOs the SYNC handler looks at, in number order (sorted out here, not every SYNC)
+        self._event_tpdos = [c for c in self._tpdos if c.valid and c.transmission_type in (254, 255)]
+        self._sync_tpdos = [c for c in self._tpdos if c.valid and (1 <= c.transmission_type <= 240
+                                                                  or c.transmission_type == 0)]
         self._tpdo_codecs.clear()
+        self._rpdo_codecs.clear()
         for cob, cb in self._subscribed_rpdo.items():
             network.unsubscribe(cob, cb)
         self._subscribed_rpdo.clear()
@@ -556,6 +609,8 @@ class Epos4DriveEmulator:
         """After a value was stored by SDO (or any `set_data`)."""
         self._vals.pop((index, subindex), None)
         self._dirty.discard((index, subindex))
+        if index == 0x60C2:
+            self.rig._period_s = None
         if self._pdo_numbers(index) is not None:
             self._rebuild_pdos()
         elif index == 0x1016:
@@ -594,18 +649,60 @@ class Epos4DriveEmulator:
                 self._update_statusword()
                 self._send_event_tpdos()
 
+    def _rpdo_codec(self, cfg: PdoConfig) -> tuple[struct.Struct, tuple[tuple[int, int, int, int], ...]] | None:
+        """A struct unpacking the RPDO's entries as their objects decode (`ODVariable.decode_raw`), and per
+        entry (index, subindex, first byte, end byte), if all are whole integers of their mapped size."""
+        codec = self._rpdo_codecs.get(cfg.number, False)
+        if codec is False:
+            fmt, fields, offset = "<", [], 0
+            for index, sub, bits in cfg.entries:
+                try:
+                    p = self._packer((index, sub))
+                except SdoAbortedError:  # an object the dictionary lacks: `_write_rpdo`'s general path
+                    p = None
+                if p is None or p[0].size * 8 != bits or index == 0x60C2:  # (0x60C2: `_store_raw` clears a cache)
+                    codec = None
+                    break
+                fmt += p[0].format.lstrip("<")
+                fields.append((index, sub, offset, offset + bits // 8))
+                offset += bits // 8
+            else:
+                codec = (struct.Struct(fmt), tuple(fields))
+            self._rpdo_codecs[cfg.number] = codec
+        return codec  # type: ignore[return-value]
+
     def _write_rpdo(self, cfg: PdoConfig, data: bytes) -> None:
         offset = 0
         cw = None
         mode_written = False
-        for index, sub, bits in cfg.entries:
-            n = bits // 8
-            self._store_raw(index, sub, data[offset:offset + n])
-            offset += n
-            if index == 0x6040:
-                cw = int(self.value(0x6040))
-            elif index == 0x6060:
-                mode_written = True
+        codec = self._rpdo_codecs.get(cfg.number, False)
+        if codec is False:
+            codec = self._rpdo_codec(cfg)
+        if codec is not None and len(data) >= codec[0].size:
+            # what `_store_raw` per entry and a later `value()` decode give, in one unpack (every SYNC): the
+            # bytes go to the data store as they came and the decoded values straight into the cache
+            st, fields = codec
+            store, vals, dirty = self.node.data_store, self._vals, self._dirty
+            for (index, sub, start, end), v in zip(fields, st.unpack_from(data), strict=True):
+                entries = store.get(index)
+                if entries is None:
+                    entries = store[index] = {}
+                entries[sub] = data[start:end]
+                vals[index, sub] = v
+                dirty.discard((index, sub))
+                if index == 0x6040:
+                    cw = v
+                elif index == 0x6060:
+                    mode_written = True
+        else:
+            for index, sub, bits in cfg.entries:
+                n = bits // 8
+                self._store_raw(index, sub, data[offset:offset + n])
+                offset += n
+                if index == 0x6040:
+                    cw = int(self.value(0x6040))
+                elif index == 0x6060:
+                    mode_written = True
         if mode_written:
             mode = int(self.value(0x6060))
             if mode not in EPOS4_MODES:
@@ -630,7 +727,7 @@ class Epos4DriveEmulator:
             self._on_transition(t)
         if self.sm.state is DriveState.OPERATION_ENABLED:
             rising = bool(cw & CW_NEW_SETPOINT) and not prev & CW_NEW_SETPOINT
-            mode = int(self.value(0x6061))
+            mode = int(v if (v := self._vals.get(_MODE_DISPLAY)) is not None else self.value(0x6061))
             if mode == 1:
                 if rising:
                     target = int(self.value(0x607A))
@@ -768,9 +865,15 @@ class Epos4DriveEmulator:
             return AxisCommand(ControlKind.VELOCITY, velocity_rpm=self._ramp(decel, period_s))
         if state is not DriveState.OPERATION_ENABLED:
             return DISABLED
-        mode = int(self.value(0x6061))
+        vals = self._vals  # `value()` inline where the value is cached (the SYNC handler's reads)
+        mode = int(v if (v := vals.get(_MODE_DISPLAY)) is not None else self.value(0x6061))
         if mode == 8:
-            return AxisCommand(ControlKind.POSITION, position_inc=int(self.value(0x607A)) + self._offset_inc)
+            target = int(v if (v := vals.get(_TARGET_POSITION)) is not None else self.value(0x607A))
+            position = target + self._offset_inc
+            last = self._csp_command
+            if last is None or last.position_inc != position:  # else the same (frozen) command as last SYNC
+                last = self._csp_command = AxisCommand(ControlKind.POSITION, position_inc=position)
+            return last
         if mode == 9:
             return AxisCommand(ControlKind.VELOCITY, velocity_rpm=float(int(self.value(0x60FF))))
         if mode == 10:
@@ -843,17 +946,14 @@ class Epos4DriveEmulator:
     def _sync_publish(self, fb: AxisFeedback) -> None:
         """SYNC phase 3: store the plant's feedback, check monitors, update the statusword, send TPDOs."""
         self._last_feedback = fb
-        self._publish_values(fb)
-        self._check_motion_faults()
+        self._check_motion_faults(self._publish_values(fb))
         self._update_statusword()
         if self.rig.heartbeat_clock == "sync":
             self._sync_heartbeat()
-        if self.nmt_state == OPERATIONAL:
-            self._send_event_tpdos()  # first, so a master that waits for the SYNC TPDOs has them all
+        if self.nmt_state == OPERATIONAL:  # nothing above changes the NMT state
+            self._send_event_tpdos(operational=True)  # first, so a master waiting for the SYNC TPDOs has them all
             count = self.rig.sync_count
-            for cfg in self._tpdos:
-                if not cfg.valid:
-                    continue
+            for cfg in self._sync_tpdos:
                 tt = cfg.transmission_type
                 if 1 <= tt <= 240 and count % tt == 0:
                     self._send_tpdo(cfg)
@@ -874,42 +974,76 @@ class Epos4DriveEmulator:
                 c.last_seen = c.last_seen_sync = None
                 self._raise_fault(FAULT_HEARTBEAT)
 
-    def _publish_values(self, fb: AxisFeedback) -> None:
+    def _plain(self, keys_ranges: tuple[tuple[tuple[int, int], int, int], ...]) -> bool:
+        """True if every (key, lo, hi) is an integer object without dictionary limits whose type holds
+        lo..hi: then `_set` of a value in lo..hi only caches it (no warning, no error is possible)."""
+        for key, lo, hi in keys_ranges:
+            try:
+                p = self._packer(key)
+            except SdoAbortedError:
+                return False
+            if p is None or p[1] is not None or p[2] is not None or not p[3] <= lo <= hi <= p[4]:
+                return False
+        return True
+
+    def _publish_values(self, fb: AxisFeedback) -> int:
+        """Store the feedback in the dictionary; returns the position actual value 0x6064 (increments)."""
         position = _clip(fb.position_inc - self._offset_inc, _INT32_MIN, _INT32_MAX)
-        self._set(0x6064, 0, position)
-        self._set(0x606C, 0, _clip(fb.velocity_rpm, _INT32_MIN, _INT32_MAX))
+        velocity = _clip(fb.velocity_rpm, _INT32_MIN, _INT32_MAX)
         current = _clip(fb.current_mA, _INT32_MIN, _INT32_MAX)
-        self._set(0x30D1, 1, current)
-        self._set(0x30D1, 2, current)
-        self._set(0x30D0, 0, current)
-        nominal_mA = max(int(self.value(0x3001, 1)), 1)
+        nominal_mA = max(int(self.value(0x3001, 1)), 1)  # read before the writes below: none of them is 0x3001
         permille = _clip(1000.0 * fb.current_mA / nominal_mA, _INT16_MIN, _INT16_MAX)
-        self._set(0x30D2, 1, permille)
-        self._set(0x6077, 0, permille)
+        plain = self._publish_plain
+        if plain is None:
+            plain = self._publish_plain = self._plain(_PUBLISH_RANGES)
+        if plain:  # what `_set` does for these clipped values (see `_plain`), without its checks (every SYNC)
+            vals = self._vals
+            vals[0x6064, 0], vals[0x606C, 0] = position, velocity
+            vals[0x30D1, 1] = vals[0x30D1, 2] = vals[0x30D0, 0] = current
+            vals[0x30D2, 1] = vals[0x6077, 0] = permille
+            self._dirty.update(_PUBLISH_KEYS)
+        else:
+            self._set_ints(((0x6064, 0), position), ((0x606C, 0), velocity), ((0x30D1, 1), current),
+                           ((0x30D1, 2), current), ((0x30D0, 0), current), ((0x30D2, 1), permille),
+                           ((0x6077, 0), permille))
+        return position
 
     def _position_demand(self) -> int | None:
         """Position demand in drive coordinates while a position mode is active, else None."""
         if self.sm.state is not DriveState.OPERATION_ENABLED:
             return None
-        mode = int(self.value(0x6061))
+        vals = self._vals  # `value()` inline where the value is cached (the SYNC handler's reads)
+        mode = int(v if (v := vals.get(_MODE_DISPLAY)) is not None else self.value(0x6061))
         if mode == 8:
-            return int(self.value(0x607A))
+            return int(v if (v := vals.get(_TARGET_POSITION)) is not None else self.value(0x607A))
         if mode == 1:
             return int(round(self._profile.demand_inc))
         return None
 
-    def _check_motion_faults(self) -> None:
-        actual = int(self.value(0x6064))
+    def _check_motion_faults(self, actual: int | None = None) -> None:
+        """Following error and software limits; `actual`: 0x6064 if the caller just wrote it."""
+        if actual is None:
+            actual = int(self.value(0x6064))
         demand = self._position_demand()
-        self._set(0x6062, 0, demand if demand is not None else actual)
         fe = 0 if demand is None else demand - actual
-        self._set(0x60F4, 0, _clip(fe, _INT32_MIN, _INT32_MAX))
-        window = int(self.value(0x6065))
+        shown = demand if demand is not None else actual
+        plain = self._motion_plain
+        if plain is None:
+            plain = self._motion_plain = self._plain(_MOTION_RANGES)
+        if plain and _INT32_MIN <= shown <= _INT32_MAX:  # `_set` without its checks (see `_plain`)
+            vals = self._vals
+            vals[0x6062, 0], vals[0x60F4, 0] = shown, _clip(fe, _INT32_MIN, _INT32_MAX)
+            self._dirty.update(_MOTION_KEYS)
+        else:
+            self._set_ints(((0x6062, 0), shown), ((0x60F4, 0), _clip(fe, _INT32_MIN, _INT32_MAX)))
+        vals = self._vals  # `value()` inline where the value is cached (the SYNC handler's reads)
+        window = int(v if (v := vals.get(_FE_WINDOW)) is not None else self.value(0x6065))
         self._following_error_flag = demand is not None and abs(fe) > window
         if self._following_error_flag and window != 0xFFFFFFFF:
             self._raise_fault(FAULT_FOLLOWING_ERROR)
             return
-        lo, hi = int(self.value(0x607D, 1)), int(self.value(0x607D, 2))
+        lo = int(v if (v := vals.get(_LIMIT_MIN)) is not None else self.value(0x607D, 1))
+        hi = int(v if (v := vals.get(_LIMIT_MAX)) is not None else self.value(0x607D, 2))
         if self.sm.state is DriveState.OPERATION_ENABLED:
             outside = not lo <= actual <= hi or (demand is not None and not lo <= demand <= hi)
             self._limit_active = outside
@@ -919,7 +1053,7 @@ class Epos4DriveEmulator:
     def _update_statusword(self) -> None:
         extra = SW_REMOTE
         state = self.sm.state
-        mode = int(self.value(0x6061))
+        mode = int(v if (v := self._vals.get(_MODE_DISPLAY)) is not None else self.value(0x6061))
         if self._limit_active:
             extra |= SW_INTERNAL_LIMIT
         if state is DriveState.OPERATION_ENABLED:
@@ -944,7 +1078,15 @@ class Epos4DriveEmulator:
                     extra |= SW_OP_MODE_13
         elif state is DriveState.QUICK_STOP_ACTIVE and self._ramp_rpm == 0.0:
             extra |= SW_TARGET_REACHED
-        self._set(0x6041, 0, self.sm.statusword(extra))
+        sw = self.sm.statusword(extra)
+        plain = self._statusword_plain
+        if plain is None:
+            plain = self._statusword_plain = self._plain((((0x6041, 0), 0, 0xFFFF),))
+        if plain and 0 <= sw <= 0xFFFF:  # `_set` without its checks (see `_plain`)
+            self._vals[0x6041, 0] = sw
+            self._dirty.add((0x6041, 0))
+        else:
+            self._set(0x6041, 0, sw)
 
     def _tpdo_codec(self, cfg: PdoConfig) -> tuple[struct.Struct, tuple[tuple[int, int], ...]] | None:
         """A struct packing the TPDO's entries from their values, if all are whole integers (else None)."""
@@ -962,11 +1104,15 @@ class Epos4DriveEmulator:
         return self._tpdo_codecs[cfg.number]
 
     def _tpdo_bytes(self, cfg: PdoConfig) -> bytes:
-        codec = self._tpdo_codec(cfg)
+        codec = self._tpdo_codecs[cfg.number] if cfg.number in self._tpdo_codecs else self._tpdo_codec(cfg)
         if codec is not None:  # the bytes the data store holds (or will hold) for these values
             st, keys = codec
-            value = self.value
-            return st.pack(*[value(i, s) for i, s in keys])
+            vals = self._vals
+            try:  # the cached values (what `value` returns), without a call per object
+                return st.pack(*[vals[k] for k in keys])
+            except KeyError:
+                value = self.value
+                return st.pack(*[value(i, s) for i, s in keys])
         self._flush_store()
         store = self.node.data_store
         return b"".join(bytes(store.get(index, {}).get(sub) or self.node.get_data(index, sub))
@@ -979,16 +1125,14 @@ class Epos4DriveEmulator:
         self._last_tpdo_data[cfg.number] = data
         self.rig.network.send_message(cfg.cob_id, data)
 
-    def _send_event_tpdos(self) -> None:
+    def _send_event_tpdos(self, operational: bool = False) -> None:
         """Event TPDOs (254/255): sent when their data changed, at most once per inhibit time
         (0x1800:03, 100 us units, counted in SYNC time); a change held back is sent at the first SYNC
-        after the inhibit time."""
-        if self.nmt_state != OPERATIONAL:
+        after the inhibit time. operational: the caller has just checked the NMT state."""
+        if not operational and self.nmt_state != OPERATIONAL:
             return
         now = self.rig.sim_time_s
-        for cfg in self._tpdos:
-            if not (cfg.valid and cfg.transmission_type in (254, 255)):
-                continue
+        for cfg in self._event_tpdos:
             if self._last_tpdo_data.get(cfg.number) == self._tpdo_bytes(cfg):
                 continue
             inhibit_s = int(self.value(0x1800 + cfg.number - 1, 3)) * 1e-4
@@ -1088,8 +1232,9 @@ class Epos4RigEmulator:
         self.supervisor_period_s = supervisor_period_s
         self.stalled_sync_s = stalled_sync_s
         self._lock = threading.RLock()
-        self.network = canopen.Network()
+        self.network = _EmulatorNetwork()
         self.network.NOTIFIER_CYCLE = 0.02  # fast shutdown
+        self._period_s: float | None = None  # `sync_period_s()` cache
         self.drives = [Epos4DriveEmulator(self, nid, k, **(od_kwargs or {})) for k, nid in enumerate(ids)]
         self.sync_count = 0
         self.sim_time_s = 0.0
@@ -1162,8 +1307,16 @@ class Epos4RigEmulator:
                 d._hold_inc = fb.position_inc
 
     def sync_period_s(self) -> float:
+        """0x60C2 of the first drive (s); cached until a drive's 0x60C2 changes or a drive resets (every
+        `_set`, `_store_raw`, SDO write or reset of 0x60C2 clears `_period_s`)."""
+        period = self._period_s
+        if period is None:
+            period = self._period_s = self._read_sync_period_s()
+        return period
+
+    def _read_sync_period_s(self) -> float:
         periods = [d.sync_period_s() for d in self.drives]
-        if any(abs(p - periods[0]) > 1e-12 for p in periods) and not self._period_warned:
+        if not self._period_warned and any(abs(p - periods[0]) > 1e-12 for p in periods):
             self._period_warned = True
             logger.warning("drives disagree on 0x60C2 (%s); advancing the plant by %g s", periods, periods[0])
         return periods[0]

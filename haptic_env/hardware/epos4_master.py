@@ -361,11 +361,15 @@ class Epos4Drive:
         self._values: dict[tuple[int, int], int] = {}
         self._rx_counts = [0] * len(tpdos)
         self._rx_time = 0.0
-        self._cond: threading.Condition = threading.Condition()
+        self._cond_lock = threading.RLock()
+        self._cond: threading.Condition = threading.Condition(self._cond_lock)  # the lock: entered directly
+        self._waiters = [0]  # threads in `_cond.wait` (shared with the master): no notify when nobody waits
         self._last_cw = 0
         self._nominal_current_mA = 0
         self._pdos_ready = False
         self._target_pack: tuple[struct.Struct, int, canopen.pdo.PdoMap] | None = None
+        bits = rpdo.entries[1].bits if len(rpdo.entries) > 1 else 8
+        self._target_range = (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1)  # the signed range of the target object
         self.settings: DriveSettings | None = None
 
     # -- NMT and identity ------------------------------------------------------------------
@@ -540,14 +544,15 @@ class Epos4Drive:
                 values = dict(zip(codec[1], codec[0].unpack_from(data), strict=True))
             else:  # canopen's own decode (raises on a short frame, logged by canopen's listener)
                 values = {(v.index, v.subindex): v.raw for v in pdo_map}
-            with self._cond:
+            with self._cond_lock:  # the condition's lock (its Python-level __enter__ skipped: every TPDO)
                 self._values.update(values)
                 for (index, _sub), v in values.items():
                     tpdo_values[index] = v  # as BaseNode402.on_TPDOs_update_callback
                 if cyclic:
                     self._rx_counts[k] += 1
                 self._rx_time = time.monotonic()
-                self._cond.notify_all()
+                if self._waiters[0]:  # the lock-step loop on a LockStepNetwork receives itself: nobody waits
+                    self._cond.notify_all()
         return on_tpdo
 
     def set_controlword(self, controlword: int) -> None:
@@ -570,12 +575,12 @@ class Epos4Drive:
         """Put the set-point (increments, rpm or per mille, as the RPDO's target object) into the RPDO."""
         if len(self.rpdo_layout.entries) < 2:
             raise Epos4Error(f"node {self.node_id}: the RPDO has no target object")
-        if not isinstance(value, int | float) or not math.isfinite(value):
+        if not isinstance(value, (int, float)) or not math.isfinite(value):  # a tuple: faster than int | float
             raise ValueError(f"target must be a finite number, got {value!r}")
-        e = self.rpdo_layout.entries[1]
-        lo, hi = -(2 ** (e.bits - 1)), 2 ** (e.bits - 1) - 1
+        lo, hi = self._target_range
         v = int(round(value))
         if not lo <= v <= hi:
+            e = self.rpdo_layout.entries[1]
             raise ValueError(f"target {value!r} does not fit 0x{e.index:04X} ({e.bits} bits)")
         packer = self._target_pack
         if packer is None:
@@ -710,9 +715,11 @@ class Epos4Master:
             for k, nid in enumerate(ids)
         ]
         # One condition for all drives so that `step` can wait for every TPDO at once.
-        cond = threading.Condition()
+        lock = threading.RLock()
+        cond = threading.Condition(lock)
+        self._waiters = [0]
         for d in self.drives:
-            d._cond = cond
+            d._cond, d._cond_lock, d._waiters = cond, lock, self._waiters
         self._cond = cond
         self._heartbeat_task: canopen.network.PeriodicMessageTask | None = None
         self.stats = CycleStats()
@@ -818,9 +825,11 @@ class Epos4Master:
         rx = getattr(self.network, "receiver", None)
         if rx is None:
             return self._step_threaded(send_rpdo, timeout_s, readings)
-        with rx.cycle():
+        rx.begin_cycle()  # rx.cycle() without a generator-based context manager (every cycle)
+        try:
             rx.drain()  # what arrived since the last cycle (heartbeats, EMCY, event TPDOs), in order
-            self._check_heartbeats()
+            if self.heartbeat_timeout_s is not None:
+                self._check_heartbeats()
             before = [list(d._rx_counts) for d in self.drives]
             self.network.in_cycle = True
             try:
@@ -832,6 +841,10 @@ class Epos4Master:
                 # a frame already queued counts even if this thread was descheduled past the deadline
                 if rx.recv(max(deadline - time.monotonic(), 0.0)) is None and time.monotonic() >= deadline:
                     self._timeout(before, timeout_s)
+        except BaseException:
+            rx.abort_cycle()
+            raise
+        rx.end_cycle()
         return self._cycle_done(t0, readings)
 
     def _check_heartbeats(self) -> None:
@@ -884,7 +897,11 @@ class Epos4Master:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     self._timeout(before, timeout_s)
-                self._cond.wait(remaining)
+                self._waiters[0] += 1
+                try:
+                    self._cond.wait(remaining)
+                finally:
+                    self._waiters[0] -= 1
         return self._cycle_done(t0, readings)
 
     def cycle(self, targets: Sequence[float], *, timeout_s: float = 0.2) -> list[DriveReading]:

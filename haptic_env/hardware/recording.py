@@ -30,6 +30,8 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
+from can.io.asc import ASCWriter
+from can.util import channel2int
 
 from .canbus import LockStepNetwork
 from .epos4_master import DriveFault, PdoLayout, decode_emcy
@@ -42,6 +44,9 @@ SAMPLE_COLUMNS = (
     "tool_target_reached", "tissue_target_reached", "tool_statusword", "tissue_statusword", "force_N",
 )
 _UNSIGNED = {0x6040, 0x6041, 0x1001}
+_PLAIN_TYPES = frozenset({int, float, str})
+#: python-can 4.x's ASCWriter line formats, which `CanRecorder._asc_line` reproduces
+_ASC_FORMATS = ("{channel}  {id:<15} {dir:<4} {dtype} {data}", "{timestamp: 9.6f} {message}\n")
 
 
 class CsvRecorder:
@@ -57,15 +62,21 @@ class CsvRecorder:
         self._writer.writerow(self.columns)
         self.flush_s = flush_s
         self.batch = batch
-        self._rows: list[list[Any]] = []
+        self._rows: list[tuple[Any, ...]] = []
         self._last_flush = time.monotonic()
         self.flush()
 
     def write(self, values: Sequence[Any]) -> None:
         if len(values) != len(self.columns):
             raise ValueError(f"row has {len(values)} values for {len(self.columns)} columns in {self.path}")
-        # float(v): numpy floats print as np.float64(...); csv writes a float with repr (the exact round trip)
-        self._rows.append([float(v) if isinstance(v, float) else v for v in values])
+        # float(v): numpy floats print as np.float64(...); csv writes a float with repr (the exact round trip).
+        # A row of plain int/float/str (what the backend writes) is kept as it is: one C-level type scan
+        # instead of a Python-level conversion per value. Rows wait as tuples: a tuple of numbers drops out
+        # of the garbage collector's tracking, so a second of waiting rows adds nothing to its scans
+        if set(map(type, values)) <= _PLAIN_TYPES:
+            self._rows.append(tuple(values))
+        else:
+            self._rows.append(tuple([float(v) if isinstance(v, float) else v for v in values]))
         if len(self._rows) >= self.batch or time.monotonic() - self._last_flush >= self.flush_s:
             self.flush()
 
@@ -107,43 +118,113 @@ def read_csv(path: Path) -> dict[str, list[float]]:
 
 class CanRecorder(can.Listener):
     """`can.Logger` (.asc or .blf) fed by the receive path (received frames) and the control loop (sent
-    frames). Frames are kept in order in a list and written in one batch at least every `flush_s` seconds
-    of wall time (then flushed and fsynced), or when `batch` frames are waiting: one lock and one clock
-    read per frame instead of a formatted write, and a killed run loses at most the last `flush_s`."""
+    frames). Frames are kept in order and written in one batch at least every `flush_s` seconds of wall
+    time (then flushed and fsynced), or when `batch` frames are waiting: one lock and one clock read per
+    frame instead of a write, and a killed run loses at most the last `flush_s`.
+
+    An .asc frame is formatted as it arrives, by `_asc_line`, into the text python-can's `ASCWriter` writes
+    for it (kept as a string: no frame object stays alive for the garbage collector to scan until the
+    batch is written); python-can's writer itself writes the first frame (the header) and any error,
+    remote or CAN FD frame, after the lines before it."""
 
     def __init__(self, path: Path, flush_s: float = 1.0, batch: int = 4096) -> None:
         self.path = Path(path)
         self._logger = can.Logger(str(self.path))
+        # our formatter where it is the text of this python-can (a subclass or another format: python-can's path)
+        self._asc = type(self._logger) is ASCWriter and \
+            (ASCWriter.FORMAT_MESSAGE, ASCWriter.FORMAT_EVENT) == _ASC_FORMATS
+        self._asc_channels: dict[str | None, int] = {}
+        self._asc_prefixes: dict[tuple[Any, ...], str] = {}
         self._lock = threading.Lock()
         self.flush_s = flush_s
         self.batch = batch
-        self._pending: list[can.Message] = []
+        self._pending: list[can.Message] = []  # frames for python-can's writer (not .asc)
+        self._lines: list[str] = []  # .asc lines not yet written
+        self._waiting = 0  # frames since the last flush
         self._last_flush = time.monotonic()
         self.frames = 0
 
     def on_message_received(self, msg: can.Message) -> None:
         with self._lock:
-            if self._logger is None:
+            log = self._logger
+            if log is None:
                 return
-            pending = self._pending
-            pending.append(msg)
+            if self._asc:
+                line = self._asc_line(log, msg)  # type: ignore[arg-type]
+                if line is None:  # python-can's own text, after the lines before it
+                    self._write_lines(log)  # type: ignore[arg-type]
+                    log.on_message_received(msg)
+                else:
+                    self._lines.append(line)
+            else:
+                self._pending.append(msg)
             self.frames += 1
-            if len(pending) >= self.batch or time.monotonic() - self._last_flush >= self.flush_s:
+            self._waiting += 1
+            if self._waiting >= self.batch or time.monotonic() - self._last_flush >= self.flush_s:
                 self._flush()
+
+    def _write_lines(self, log: ASCWriter) -> None:
+        if self._lines:
+            log.file.write("".join(self._lines))
+            self._lines.clear()
 
     def _flush(self) -> None:
         log = self._logger
         if log is None:
             return
-        write = log.on_message_received
-        for msg in self._pending:
-            write(msg)
-        self._pending.clear()
+        if self._asc:
+            self._write_lines(log)  # type: ignore[arg-type]
+        else:
+            write = log.on_message_received
+            for msg in self._pending:
+                write(msg)
+            self._pending.clear()
+        self._waiting = 0
         f = getattr(log, "file", None)
         if f is not None and not f.closed:
             f.flush()
             os.fsync(f.fileno())
         self._last_flush = time.monotonic()
+
+    def _asc_line(self, log: ASCWriter, msg: can.Message) -> str | None:
+        """The line `log.on_message_received(msg)` writes, or None where python-can should write it itself.
+
+        A classic data frame once the header is written is python-can 4.x's FORMAT_MESSAGE inside
+        FORMAT_EVENT (time relative to the first frame's unless earlier), here in one %-format with the
+        middle part cached per kind of frame, instead of python-can's several `str.format` calls and a
+        regex parse of the channel (a visible share of a lock-step cycle, which logs five or six frames).
+        `test_can_recorder_writes_python_cans_asc` compares the two byte for byte.
+        """
+        if not log.header_written or msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
+            return None
+        ch = msg.channel
+        memo = ch is None or type(ch) is str
+        channels = self._asc_channels
+        channel = channels.get(ch) if memo else None
+        if channel is None:
+            number = channel2int(ch)
+            channel = log.channel if number is None else number + 1
+            if memo and len(channels) < 256:
+                channels[ch] = channel
+        timestamp = msg.timestamp
+        if timestamp is None:
+            timestamp = log.last_timestamp
+        started = log.started
+        if timestamp >= started:
+            timestamp -= started
+        # the text between the time and the data depends on a few fields only (a lock-step cycle repeats
+        # the same dozen frames): formatted once per kind of frame
+        kind = (channel, msg.arbitration_id, msg.is_extended_id, msg.is_rx, msg.dlc)
+        prefixes = self._asc_prefixes
+        middle = prefixes.get(kind)
+        if middle is None:
+            arb_id = f"{msg.arbitration_id:X}x" if msg.is_extended_id else f"{msg.arbitration_id:X}"
+            direction = "Rx" if msg.is_rx else "Tx"
+            middle = f" {channel}  {arb_id:<15} {direction:<4} d {msg.dlc:x} "
+            if len(prefixes) >= 4096:
+                prefixes.clear()
+            prefixes[kind] = middle
+        return "% 9.6f" % timestamp + middle + msg.data.hex(" ").upper() + "\n"  # noqa: UP031 - faster here
 
     def flush(self) -> None:
         """Write, flush and fsync every frame so far."""
@@ -200,13 +281,18 @@ class CycleData:
         return v[(0x30D2, 1)] * nominal_current_mA / 1000.0
 
 
-def _decode(layout: PdoLayout, data: bytes) -> dict[tuple[int, int], int]:
+def _codec(layout: PdoLayout) -> tuple[struct.Struct, tuple[tuple[int, int], ...]]:
+    """A layout's precompiled struct and keys (cached per layout)."""
     codec = _CODECS.get(layout)
     if codec is None:
         fmt = "<" + "".join({8: "B", 16: "H", 32: "I"}[e.bits] if e.index in _UNSIGNED else
                             {8: "b", 16: "h", 32: "i"}[e.bits] for e in layout.entries)
         codec = _CODECS[layout] = (struct.Struct(fmt), layout.keys())
-    unpack, keys = codec
+    return codec
+
+
+def _decode(layout: PdoLayout, data: bytes) -> dict[tuple[int, int], int]:
+    unpack, keys = _codec(layout)
     if len(data) >= unpack.size:  # precompiled: int.from_bytes per entry was a visible share of a cycle
         return dict(zip(keys, unpack.unpack_from(data), strict=True))
     out, offset = {}, 0  # a short frame: what it holds, as before
@@ -219,6 +305,7 @@ def _decode(layout: PdoLayout, data: bytes) -> dict[tuple[int, int], int]:
 
 
 _CODECS: dict[PdoLayout, tuple[struct.Struct, tuple[tuple[int, int], ...]]] = {}
+_CW, _SW = (0x6040, 0), (0x6041, 0)
 
 
 class BusDecoder(can.Listener):
@@ -226,7 +313,7 @@ class BusDecoder(can.Listener):
 
     node_ids: drives in axis order; rpdo: each drive's RPDO1 layout (COB-ID 0x200 + id); tpdos: the TPDO
     layouts (TPDOn on COB-ID 0x80 + 0x100 n + id). Completed cycles are kept in `cycles` (a dict by cycle
-    number, all of them unless `keep` limits it); `wait(cycle)` blocks until one is complete.
+    number, all of them unless `keep` limits it); `get(cycle)` returns one once it is complete.
     """
 
     def __init__(self, node_ids: Sequence[int], rpdo: PdoLayout, tpdos: Sequence[PdoLayout],
@@ -236,13 +323,26 @@ class BusDecoder(can.Listener):
         self.tpdos = list(tpdos)
         self._index = {nid: k for k, nid in enumerate(self.node_ids)}
         self._tpdo_cob: dict[int, tuple[int, PdoLayout]] = {}
+        # per TPDO COB-ID, everything its frames need, looked up once here (hashing a frozen PdoLayout for
+        # its codec on every frame was a visible share of a cycle): drive, layout, struct, keys, carries
+        # the statusword, cyclic
+        self._tpdo_fast: dict[int, tuple[int, PdoLayout, struct.Struct, tuple[tuple[int, int], ...], bool, bool]] = {}
         for k, nid in enumerate(self.node_ids):
             for n, layout in enumerate(self.tpdos, start=1):
                 self._tpdo_cob[0x80 + 0x100 * n + nid] = (k, layout)
+                st, keys = _codec(layout)
+                self._tpdo_fast[0x80 + 0x100 * n + nid] = (k, layout, st, keys, _SW in keys, layout.cyclic)
         self._rpdo_cob = {0x200 + nid: k for k, nid in enumerate(self.node_ids)}
+        self._rpdo_codec = _codec(rpdo)
+        rkeys = self._rpdo_codec[1]
+        # where a full RPDO frame has the controlword and the target (the first other object), None if absent
+        self._rpdo_cw_at = rkeys.index(_CW) if _CW in rkeys else None
+        self._rpdo_target_at = next((i for i, key in enumerate(rkeys) if key != _CW), None)
+        self._rpdo_plain = len(set(rkeys)) == len(rkeys)  # no object mapped twice (else: the dict's view)
         self._n_cyclic = sum(1 for t in self.tpdos if t.cyclic)
         self.keep = keep
-        self._cond = threading.Condition()
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)  # `with self._lock` below: the same lock, fewer calls
         self.cycle = 0  # SYNCs seen
         self.cycles: dict[int, CycleData] = {}
         self._oldest = 0  # no cycle below this number is kept
@@ -263,25 +363,36 @@ class BusDecoder(can.Listener):
         if msg.is_error_frame or msg.is_remote_frame:
             return
         cob, data = msg.arbitration_id, msg.data
-        with self._cond:
-            if cob == 0x80 and not data:
+        with self._lock:
+            # the COB-ID sets below are disjoint, so testing the most frequent (TPDOs) first changes nothing
+            tp = self._tpdo_fast.get(cob)
+            if tp is not None:
+                k, layout, st, keys, has_sw, cyclic = tp
+                v = dict(zip(keys, st.unpack_from(data), strict=True)) if len(data) >= st.size \
+                    else _decode(layout, data)
+                if has_sw and _SW in v:
+                    self._statuswords[k] = v[_SW]
+                if cyclic and self._open is not None:
+                    self._open.values[k].update(v)
+                    got = self._got
+                    got[k] += 1
+                    if min(got) >= self._n_cyclic:
+                        self._complete()
+            elif cob == 0x80 and not data:
                 self._start_cycle()
             elif cob in self._rpdo_cob:
                 k = self._rpdo_cob[cob]
-                v = _decode(self.rpdo, data)
-                self._next_cws[k] = v.get((0x6040, 0))
-                target = [val for key, val in v.items() if key != (0x6040, 0)]
-                self._next_targets[k] = target[0] if target else None
-            elif cob in self._tpdo_cob:
-                k, layout = self._tpdo_cob[cob]
-                v = _decode(layout, data)
-                if (0x6041, 0) in v:
-                    self._statuswords[k] = v[(0x6041, 0)]
-                if layout.cyclic and self._open is not None:
-                    self._open.values[k].update(v)
-                    self._got[k] += 1
-                    if all(g >= self._n_cyclic for g in self._got):
-                        self._complete()
+                st, keys = self._rpdo_codec
+                if self._rpdo_plain and len(data) >= st.size:
+                    values = st.unpack_from(data)
+                    cw_at, target_at = self._rpdo_cw_at, self._rpdo_target_at
+                    self._next_cws[k] = None if cw_at is None else values[cw_at]
+                    self._next_targets[k] = None if target_at is None else values[target_at]
+                else:
+                    v = _decode(self.rpdo, data)
+                    self._next_cws[k] = v.get(_CW)
+                    target = [val for key, val in v.items() if key != _CW]
+                    self._next_targets[k] = target[0] if target else None
             elif 0x81 <= cob <= 0xFF and (cob - 0x80) in self._index and len(data) == 8:
                 fault = decode_emcy(cob - 0x80, data, msg.timestamp)
                 self._emcy.append(fault)
@@ -316,11 +427,11 @@ class BusDecoder(can.Listener):
         self._cond.notify_all()
 
     def get(self, cycle: int) -> CycleData | None:
-        with self._cond:
+        with self._lock:
             return self.cycles.get(cycle)
 
     def latest_statuswords(self) -> list[int]:
-        with self._cond:
+        with self._lock:
             return list(self._statuswords)
 
 

@@ -53,6 +53,8 @@ class SimRigPlant:
     def __init__(self, rig: RigParams | None = None, seed: int | None = 0, ft: BotaEmulator | None = None,
                  camera_resolution_px: int | None = None) -> None:
         self.rig = rig if rig is not None else RigParams()
+        self._inc_per_rev = (float(self.rig.tool_axis.increments_per_motor_rev),
+                             float(self.rig.tissue_axis.increments_per_motor_rev))
         self.sim = SimBackend(self.rig, camera_resolution_px=camera_resolution_px)
         if ft is not None and ft.frame_clock != "external":
             raise ValueError("the F/T emulator of a SimRigPlant needs frame_clock='external'")
@@ -150,14 +152,16 @@ class SimRigPlant:
         self.last_sample = sample
         # per axis in plain Python numbers (numpy's per-call overhead on 2-element arrays, every SYNC); the
         # same operations in the same order as the array form
-        counts = (int(sample.encoder_counts[0]), int(sample.encoder_counts[1]))
-        inc_per_rev = (float(self.rig.tool_axis.increments_per_motor_rev),
-                       float(self.rig.tissue_axis.increments_per_motor_rev))
-        self._velocity_rpm = [float(counts[k] - int(self._counts[k])) / period_s * 60.0 / inc_per_rev[k]
-                              for k in range(2)]
+        c0, c1 = sample.encoder_counts
+        counts = (int(c0), int(c1))
+        r0, r1 = self._inc_per_rev
+        p0, p1 = self._counts
+        v0 = float(counts[0] - int(p0)) / period_s * 60.0 / r0
+        v1 = float(counts[1] - int(p1)) / period_s * 60.0 / r1
+        self._velocity_rpm = [v0, v1]
         self._counts = counts
-        current = sample.motor_current_mA
-        self._feedback = [AxisFeedback(float(counts[k]), self._velocity_rpm[k], float(current[k])) for k in range(2)]
+        i0, i1 = sample.motor_current_mA
+        self._feedback = [AxisFeedback(float(counts[0]), v0, float(i0)), AxisFeedback(float(counts[1]), v1, float(i1))]
 
     def feedback(self) -> Sequence[AxisFeedback]:
         fb = self._feedback
