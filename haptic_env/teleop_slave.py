@@ -517,10 +517,7 @@ def _drive_rows(rig: RigParams, load_inertia_kg_m2: float, m_per_motor_rad: floa
                           drive.position_bandwidth_Hz, drive.velocity_integral_ratio)
     obs = TrackingObserver(drive.observer_bandwidth_Hz, dt)
     cl = CurrentLoop(motor, drive, dt)
-    an = np.array(cl._An).reshape(2, 2)
-    bn = np.array(cl._Bn).reshape(2, 2)
-    cm = np.array(cl._Cm)
-    dm = np.array(cl._Dm)
+    an, bn, cm, dm = cl.step_maps
     rad = 1.0 / m_per_motor_rad
     ns = 5
     # row vectors over the stacked vector v = (x, s, w): angle, speed, drive states, references

@@ -87,6 +87,13 @@ class CurrentLoop:
         self._Dm = tuple(float(v) for v in Dm)
         self.reset()
 
+    @property
+    def step_maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The unsaturated physics step as linear maps of x = [i (A), z (V)] and u = [i_ref (A), w (rad/s)]:
+        x+ = An x + Bn u and mean current = Cm x + Dm u (An, Bn 2x2; Cm, Dm length 2)."""
+        return (np.array(self._An).reshape(2, 2), np.array(self._Bn).reshape(2, 2), np.array(self._Cm),
+                np.array(self._Dm))
+
     def reset(self) -> None:
         self.current = 0.0
         self.integrator = 0.0

@@ -18,6 +18,7 @@ class PalpateBaseline:
                  retract_mm: float = 8.0, gain: float = 60.0) -> None:
         self.places_m = np.arange(-extent_mm, extent_mm + 1e-9, spacing_mm) * 1e-3
         self.depth_m, self.ratio, self.retract_m, self.gain = depth_mm * 1e-3, ratio, retract_mm * 1e-3, gain
+        self._v_max_m_s = math.nan  # the velocity actions' scale (m/s), the env's v_max, read by act()
         self.reset()
 
     def reset(self) -> None:
@@ -27,11 +28,13 @@ class PalpateBaseline:
         self._k_probe = math.nan
 
     def _p(self, err_m: float) -> float:
-        return float(np.clip(self.gain * err_m / 0.0239, -1.0, 1.0))
+        """Proportional velocity action toward a position error (m), saturated to [-1, 1]."""
+        return float(np.clip(self.gain * err_m / self._v_max_m_s, -1.0, 1.0))
 
     def act(self, env) -> np.ndarray:
         base = env.unwrapped
         rig = base.rig
+        self._v_max_m_s = base.v_max_m_s
         tool = float(base.backend.counts_to_m(base.latest_sample.encoder_counts)[0])
         y = base.knife_phantom_y_m()
         e = base._est
