@@ -587,69 +587,70 @@ def test_lock_step_cycle_runs_in_the_callers_thread():
         assert time.monotonic() - t0 < 0.2
 
 
-def test_fast_virtual_bus_delivers_what_python_cans_virtual_bus_does():
+#: the fields of a received can.Message that FastVirtualBus must fill as python-can's VirtualBus does
+FRAME_FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc", "data", "is_fd",
+                "is_rx", "channel", "bitrate_switch", "error_state_indicator")
+
+
+@pytest.fixture
+def fast_and_plain_buses():
+    """(channel, python-can VirtualBus A, python-can VirtualBus B, FastVirtualBus) on one fresh channel."""
     channel = unique_channel("fastbus")
-    rx = can.Bus(interface="virtual", channel=channel)
-    plain = can.Bus(interface="virtual", channel=channel)
-    fast = FastVirtualBus(channel=channel)
+    buses = (can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel),
+             FastVirtualBus(channel=channel))
     try:
-        got = []
-        for sender in (plain, fast):
-            for msg in (can.Message(arbitration_id=0x181, data=[1, 2, 0xAA], is_extended_id=False),
-                        can.Message(arbitration_id=0x1ABCDE, data=[], is_extended_id=True, is_remote_frame=True)):
-                sender.send(msg)
-                got.append(rx.recv(1.0))
-        fields = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc", "data", "is_fd",
-                  "is_rx", "channel", "bitrate_switch", "error_state_indicator")
-        for a, b in zip(got[:2], got[2:], strict=True):
-            assert all(getattr(a, f) == getattr(b, f) for f in fields), (a, b)
-            assert b.is_rx and b.channel == channel and b.data is not got[0].data
-        assert rx.recv(0.0) is None  # one copy per receiver, none to the sender itself
+        yield (channel, *buses)
     finally:
-        for bus in (rx, plain, fast):
+        for bus in buses:
             bus.shutdown()
 
 
-def test_fast_virtual_bus_receives_and_sends_frames_as_python_cans_virtual_bus():
+def test_fast_virtual_bus_delivers_what_python_cans_virtual_bus_does(fast_and_plain_buses):
+    channel, rx, plain, fast = fast_and_plain_buses
+    got = []
+    for sender in (plain, fast):
+        for msg in (can.Message(arbitration_id=0x181, data=[1, 2, 0xAA], is_extended_id=False),
+                    can.Message(arbitration_id=0x1ABCDE, data=[], is_extended_id=True, is_remote_frame=True)):
+            sender.send(msg)
+            got.append(rx.recv(1.0))
+    for a, b in zip(got[:2], got[2:], strict=True):
+        assert all(getattr(a, f) == getattr(b, f) for f in FRAME_FIELDS), (a, b)
+        assert b.is_rx and b.channel == channel and b.data is not got[0].data
+    assert rx.recv(0.0) is None  # one copy per receiver, none to the sender itself
+
+
+def test_fast_virtual_bus_receives_and_sends_frames_as_python_cans_virtual_bus(fast_and_plain_buses):
     # oracle: python-can's own VirtualBus on the same channel, receiving (recv with and without filters,
     # timeouts) and sending (canopen's send_message frames, which `send_frame` builds without a sender copy)
-    channel = unique_channel("fastbus")
-    plain_tx = can.Bus(interface="virtual", channel=channel)
-    plain_rx = can.Bus(interface="virtual", channel=channel)
-    fast = FastVirtualBus(channel=channel)
-    try:
-        frames = [can.Message(arbitration_id=0x181, data=[1, 2, 0xAA], is_extended_id=False),
-                  can.Message(arbitration_id=0x80, data=[], is_extended_id=False),
-                  can.Message(arbitration_id=0x1ABCDE, data=bytes(8), is_extended_id=True)]
-        for msg in frames:
-            plain_tx.send(msg)
-        got = [fast.recv(1.0) for _ in frames]
-        expect = [plain_rx.recv(1.0) for _ in frames]
-        fields = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc", "data", "is_fd",
-                  "is_rx", "channel", "bitrate_switch", "error_state_indicator", "timestamp")
-        for a, b in zip(got, expect, strict=True):
-            assert all(getattr(a, f) == getattr(b, f) for f in fields), (a, b)
-        assert fast.recv(0.0) is None and plain_rx.recv(0.0) is None
-        t0 = time.monotonic()
-        assert fast.recv(0.05) is None
-        assert time.monotonic() - t0 >= 0.04  # a timeout waits, as python-can's recv
-        fast.set_filters([{"can_id": 0x181, "can_mask": 0x7FF, "extended": False}])
-        for msg in frames:
-            plain_tx.send(msg)
-        assert fast.recv(1.0).arbitration_id == 0x181 and fast.recv(0.05) is None  # BusABC's filter loop
-        fast.set_filters(None)
-        for _ in frames:
-            plain_rx.recv(1.0)
-        for can_id, data in ((0x281, b"\x37\x02"), (0x705, bytearray(b"\x05")), (0x80, b"")):
-            fast.send_frame(can_id, data)
-            a = plain_rx.recv(1.0)
-            plain_tx.send(can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data))
-            b = plain_rx.recv(1.0)
-            assert all(getattr(a, f) == getattr(b, f) for f in fields if f not in ("channel", "timestamp")), (a, b)
-            assert a.channel == channel and abs(a.timestamp - time.time()) < 5.0
-    finally:
-        for bus in (plain_tx, plain_rx, fast):
-            bus.shutdown()
+    channel, plain_tx, plain_rx, fast = fast_and_plain_buses
+    frames = [can.Message(arbitration_id=0x181, data=[1, 2, 0xAA], is_extended_id=False),
+              can.Message(arbitration_id=0x80, data=[], is_extended_id=False),
+              can.Message(arbitration_id=0x1ABCDE, data=bytes(8), is_extended_id=True)]
+    for msg in frames:
+        plain_tx.send(msg)
+    got = [fast.recv(1.0) for _ in frames]
+    expect = [plain_rx.recv(1.0) for _ in frames]
+    fields = (*FRAME_FIELDS, "timestamp")
+    for a, b in zip(got, expect, strict=True):
+        assert all(getattr(a, f) == getattr(b, f) for f in fields), (a, b)
+    assert fast.recv(0.0) is None and plain_rx.recv(0.0) is None
+    t0 = time.monotonic()
+    assert fast.recv(0.05) is None
+    assert time.monotonic() - t0 >= 0.04  # a timeout waits, as python-can's recv
+    fast.set_filters([{"can_id": 0x181, "can_mask": 0x7FF, "extended": False}])
+    for msg in frames:
+        plain_tx.send(msg)
+    assert fast.recv(1.0).arbitration_id == 0x181 and fast.recv(0.05) is None  # BusABC's filter loop
+    fast.set_filters(None)
+    for _ in frames:
+        plain_rx.recv(1.0)
+    for can_id, data in ((0x281, b"\x37\x02"), (0x705, bytearray(b"\x05")), (0x80, b"")):
+        fast.send_frame(can_id, data)
+        a = plain_rx.recv(1.0)
+        plain_tx.send(can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data))
+        b = plain_rx.recv(1.0)
+        assert all(getattr(a, f) == getattr(b, f) for f in fields if f not in ("channel", "timestamp")), (a, b)
+        assert a.channel == channel and abs(a.timestamp - time.time()) < 5.0
 
 
 def test_lock_step_over_a_plain_canopen_network():
