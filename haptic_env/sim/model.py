@@ -116,7 +116,6 @@ class RigModel:
     torque_adr: int
     #: sensordata address of the knife's contact sensor: [number of contacts, net force (world x first), ...]
     contact_adr: int
-    _force_buf: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6), repr=False, compare=False)
 
     @classmethod
     def build(cls, rig: RigParams) -> RigModel:
@@ -150,7 +149,7 @@ class RigModel:
             return 0.0, 0
         total = 0.0
         n = 0
-        buf = self._force_buf
+        buf = np.zeros(6)
         kg = self.knife_geom
         contacts = data.contact  # one struct-of-arrays view, not one wrapper object per contact
         geoms = contacts.geom.tolist()
