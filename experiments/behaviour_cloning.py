@@ -128,10 +128,9 @@ def fit(model, demos: Demonstrations, gradient_steps: int, batch_size: int, lear
             c_sum += c_loss.item()
     actor_loss, critic_loss = a_sum / tail, c_sum / tail
     policy.set_training_mode(False)
-    with torch.no_grad():
-        mean = policy.get_distribution(policy.obs_to_tensor(obs)[0]).distribution.mean.numpy()
+    mean = model.predict(obs, deterministic=True)[0]  # the actor's mean, clipped to the action space
     return {"actor_nll": actor_loss, "critic_mse": critic_loss,
-            "action_rmse": float(np.sqrt(np.mean((np.clip(mean, -1, 1) - act) ** 2)))}
+            "action_rmse": float(np.sqrt(np.mean((mean - act) ** 2)))}
 
 
 def pretrain(model, venv, config: dict[str, Any], gamma: float, seed: int = 0,

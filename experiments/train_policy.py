@@ -100,7 +100,7 @@ def train(env_id: str, algo: str, out: Path, timesteps: int | None = None, n_env
 
         from experiments.behaviour_cloning import pretrain
 
-        pretrain_stats = pretrain(model, venv, pretrain_cfg, gamma=float(cfg.get("gamma", 0.99)), seed=seed,
+        pretrain_stats = pretrain(model, venv, pretrain_cfg, gamma=model.gamma, seed=seed,
                                   progress_bar=progress_bar)
         returns, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True,
                                      return_episode_rewards=True)

@@ -52,9 +52,16 @@ def test_clone_reproduces_a_known_teacher_and_dagger_keeps_it():
     assert result["critic_mse"] < 0.5 * critic_before
     assert float(np.mean((critic(model, obs) - ret) ** 2)) == pytest.approx(result["critic_mse"], rel=0.5)
     # DAgger: the clone acts, the teacher labels; the clone's states are labelled by the teacher
-    demos2, _ = rollout(venv, teacher, episodes=2, gamma=0.9, policy=lambda o: model.predict(o, True)[0])
+    clone_calls = []
+
+    def clone(o: np.ndarray) -> np.ndarray:
+        clone_calls.append(len(o))
+        return model.predict(o, True)[0]
+
+    demos2, _ = rollout(venv, teacher, episodes=2, gamma=0.9, policy=clone)
     obs2, act2, _ = demos2.arrays()
     np.testing.assert_allclose(act2, np.stack([teacher(o) for o in obs2]))
+    assert sum(clone_calls) >= len(obs2)  # the clone chose every action whose state the teacher labelled
     venv.close()
 
 

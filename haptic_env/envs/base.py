@@ -58,6 +58,12 @@ def velocity_scale_m_s(rig: RigParams) -> float:
     return rig.drive.profile_velocity_rad_s * rig.tool_axis.m_per_motor_rad
 
 
+def proportional_action(err_m: float, gain: float, v_max_m_s: float) -> float:
+    """A normalised velocity action toward a position error (m): gain (1/s) x error / v_max, saturated to [-1, 1]
+    (the scripted baselines' and demonstrators' position control through velocity actions)."""
+    return float(np.clip(gain * err_m / v_max_m_s, -1.0, 1.0))
+
+
 class ObsMode(enum.Enum):
     STATE = "state"
     IMAGE = "image"

@@ -12,13 +12,14 @@ import math
 
 import numpy as np
 
+from haptic_env.envs.base import proportional_action
+
 
 class PalpateBaseline:
     def __init__(self, spacing_mm: float = 2.0, extent_mm: float = 6.0, depth_mm: float = 9.0, ratio: float = 1.2,
                  retract_mm: float = 8.0, gain: float = 60.0) -> None:
         self.places_m = np.arange(-extent_mm, extent_mm + 1e-9, spacing_mm) * 1e-3
         self.depth_m, self.ratio, self.retract_m, self.gain = depth_mm * 1e-3, ratio, retract_mm * 1e-3, gain
-        self._v_max_m_s = math.nan  # the velocity actions' scale (m/s), the env's v_max, read by act()
         self.reset()
 
     def reset(self) -> None:
@@ -27,14 +28,14 @@ class PalpateBaseline:
         self.k: list[float] = []
         self._k_probe = math.nan
 
-    def _p(self, err_m: float) -> float:
-        """Proportional velocity action toward a position error (m), saturated to [-1, 1]."""
-        return float(np.clip(self.gain * err_m / self._v_max_m_s, -1.0, 1.0))
-
     def act(self, env) -> np.ndarray:
         base = env.unwrapped
         rig = base.rig
-        self._v_max_m_s = base.v_max_m_s
+        v_max, gain = base.v_max_m_s, self.gain
+
+        def p(err_m: float) -> float:
+            return proportional_action(err_m, gain, v_max)
+
         tool = float(base.backend.counts_to_m(base.latest_sample.encoder_counts)[0])
         y = base.knife_phantom_y_m()
         e = base._est
@@ -48,24 +49,24 @@ class PalpateBaseline:
             else:
                 present, target_y = False, y
             if abs(target_y - y) > 2e-4:  # move the knife over the place to declare
-                return np.array([self._p(self.retract_m - tool), -self._p(target_y - y), 0.0, 0.0], np.float32)
+                return np.array([p(self.retract_m - tool), -p(target_y - y), 0.0, 0.0], np.float32)
             return np.array([0.0, 0.0, 1.0, 1.0 if present else -1.0], np.float32)
         place = self.places_m[self.i]
         if self.phase == "move":
             if abs(place - y) < 1e-4 and tool < rig.contact_travel_m - 1e-3:
                 self.phase = "probe"
                 self._k_probe = math.nan
-            return np.array([self._p(self.retract_m - tool), -self._p(place - y), 0.0, 0.0], np.float32)
+            return np.array([p(self.retract_m - tool), -p(place - y), 0.0, 0.0], np.float32)
         if self.phase == "probe":
             if e.in_contact and math.isfinite(e.stiffness_N_m):
                 self._k_probe = e.stiffness_N_m  # the estimate at the end of the loading
             target = rig.contact_travel_m + self.depth_m
             if tool >= target - 5e-5:
                 self.phase = "retract"
-            return np.array([self._p(target - tool + 1e-3), 0.0, 0.0, 0.0], np.float32)
+            return np.array([p(target - tool + 1e-3), 0.0, 0.0, 0.0], np.float32)
         # retract
         if tool <= self.retract_m + 2e-4:
             self.k.append(self._k_probe)
             self.i += 1
             self.phase = "move"
-        return np.array([self._p(self.retract_m - tool), 0.0, 0.0, 0.0], np.float32)
+        return np.array([p(self.retract_m - tool), 0.0, 0.0, 0.0], np.float32)

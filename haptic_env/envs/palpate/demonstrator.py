@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from haptic_env.envs.base import velocity_scale_m_s
+from haptic_env.envs.base import proportional_action, velocity_scale_m_s
 from haptic_env.envs.palpate.env import LOCATION_SCALE_M, PROBE_COUNT_SCALE
 from haptic_env.params import RigParams
 
@@ -60,7 +60,7 @@ class SparseScanDemonstrator:
 
     def _p(self, err_m: float) -> float:
         """Proportional velocity action toward a position error (m), saturated to [-1, 1]."""
-        return float(np.clip(self.gain * err_m / self.v_max_m_s, -1.0, 1.0))
+        return proportional_action(err_m, self.gain, self.v_max_m_s)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """The action (4 values in [-1, 1]) for one Palpate-v0 state observation."""
