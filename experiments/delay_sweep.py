@@ -281,7 +281,8 @@ def analyse(tissue: str, gains: list[float], delays_ms: list[int], source: str, 
     # impedance matched at the sampled loop's crossover at kf_ref, and the continuous drive cascade
     probe = linear_model(PositionForceParams(KF_REF), master, operator.hand, LinearEnvironment(0.0),
                          SlaveTracking.ideal(), sampled_slave=sampled)
-    w_match = sampled_margins(probe, DT_S).crossover_rad_s
+    samp_probe = sampled_margins(probe, DT_S)
+    w_match = samp_probe.crossover_rad_s
     environment = rig_environment(rig, frequency_rad_s=w_match if math.isfinite(w_match) else None,
                                   sampled=sampled_rig)
     tracking = rig_slave_tracking(rig, environment)
@@ -298,7 +299,9 @@ def analyse(tissue: str, gains: list[float], delays_ms: list[int], source: str, 
                            "impedance_match_rad_s": w_match}
     m_ref, m_1 = model(KF_REF), model(1.0)
     exact_ref, exact_1 = delay_margin(m_ref), delay_margin(m_1)
-    samp_ref, samp_1 = sampled_margins(m_ref, DT_S), sampled_margins(m_1, DT_S)
+    # the sampled loop takes slave and tissue from the sampled slave alone (not environment or tracking), so
+    # at kf_ref it is the probe's loop, already evaluated
+    samp_ref, samp_1 = samp_probe, sampled_margins(m_1, DT_S)
     res["critical_delay_analytic_ms"] = {"kf_1": exact_1.critical_delay_s * 1e3,
                                          "kf_ref": exact_ref.critical_delay_s * 1e3}
     res["critical_delay_sampled_ms"] = {"kf_1": samp_1.critical_delay_s * 1e3,

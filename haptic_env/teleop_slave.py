@@ -256,18 +256,6 @@ def rig_environment(rig: RigParams, stiffness_N_per_m: float | None = None, freq
     return LinearEnvironment(max(z.real, 0.0), max(z.imag / w, 0.0))
 
 
-_STIFFNESS_CACHE: dict[RigParams, float] = {}
-
-
-def true_stiffness(rig: RigParams) -> float:
-    """Quasi-static stiffness of the phantom (N/m) over 0-10 mm of indentation, cached per rig."""
-    if rig not in _STIFFNESS_CACHE:
-        from experiments.fusion_accuracy import true_stiffness_N_m
-
-        _STIFFNESS_CACHE[rig] = true_stiffness_N_m(rig)
-    return _STIFFNESS_CACHE[rig]
-
-
 def rig_slave_tracking(rig: RigParams, environment: LinearEnvironment | None = None,
                        include_csp_interpolation: bool = True) -> SlaveTracking:
     """Knife position / CSP setpoint of the simulated drive as a continuous transfer function.
@@ -400,7 +388,9 @@ def force_estimate_filter(rig: RigParams, calibration: EstimatorCalibration) -> 
 
 
 # ---------------------------------------------------------------------------------------------- sampled model
-#: intended indentation of the delay study's operator (hold at 18 mm, the phantom face at 12.5 mm) (m)
+#: default operating indentation of the sampled model (m): about where position-force at kf = 2 balances the delay
+#: study's operator, who aims 5.5 mm deep (18 mm against the face at 12.5 mm); `operating_indentation` computes it
+#: per phantom (3.0 mm ecoflex10, 2.7 mm ecoflex30)
 DEFAULT_INDENTATION_M = 0.003
 _SETTLE_S = 1.0  # posing time that lets the columns' slow shear mode (time constant about 2 s) settle
 
