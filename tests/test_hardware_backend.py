@@ -7,6 +7,7 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -281,8 +282,9 @@ def test_can_recorder_flushes_within_flush_s(tmp_path):
         if fmt == "asc":
             text = (tmp_path / "can.asc").read_text()
             assert sum(1 for line in text.splitlines() if " d 8 " in line) == 101
-        else:
-            assert (tmp_path / "can.blf").stat().st_size > 0
+        else:  # the file as a killed run would leave it (the writer never stopped): python-can reads it
+            shutil.copy(tmp_path / "can.blf", tmp_path / "killed.blf")
+            assert len(list(can.LogReader(str(tmp_path / "killed.blf")))) == 101
         for m in frames[101:]:
             rec.on_message_received(m)
         rec.stop()

@@ -31,6 +31,7 @@ from typing import IO, Any
 
 import can
 from can.io.asc import ASCWriter
+from can.io.blf import BLFWriter
 from can.util import channel2int
 
 from .canbus import LockStepNetwork
@@ -179,6 +180,11 @@ class CanRecorder(can.Listener):
             for msg in self._pending:
                 write(msg)
             self._pending.clear()
+            if isinstance(log, BLFWriter):
+                # python-can's BLFWriter keeps frames in its container buffer until 128 KiB or stop(); its
+                # _flush (no public equivalent) writes them as one complete container, which
+                # can.LogReader reads from a file whose writer was killed
+                log._flush()
         self._waiting = 0
         f = getattr(log, "file", None)
         if f is not None and not f.closed:
