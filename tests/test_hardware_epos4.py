@@ -607,15 +607,16 @@ def fast_and_plain_buses():
 
 def test_fast_virtual_bus_delivers_what_python_cans_virtual_bus_does(fast_and_plain_buses):
     channel, rx, plain, fast = fast_and_plain_buses
-    got = []
+    got, sent = [], []
     for sender in (plain, fast):
         for msg in (can.Message(arbitration_id=0x181, data=[1, 2, 0xAA], is_extended_id=False),
                     can.Message(arbitration_id=0x1ABCDE, data=[], is_extended_id=True, is_remote_frame=True)):
             sender.send(msg)
+            sent.append(msg)
             got.append(rx.recv(1.0))
-    for a, b in zip(got[:2], got[2:], strict=True):
+    for a, b, msg in zip(got[:2], got[2:], sent[2:], strict=True):
         assert all(getattr(a, f) == getattr(b, f) for f in FRAME_FIELDS), (a, b)
-        assert b.is_rx and b.channel == channel and b.data is not got[0].data
+        assert b.is_rx and b.channel == channel and b.data is not msg.data  # the receiver's own copy
     assert rx.recv(0.0) is None  # one copy per receiver, none to the sender itself
 
 

@@ -462,7 +462,6 @@ class CanBackend(Backend):
         network = TappedNetwork([self.decoder, self.can_recorder])
         network.NOTIFIER_CYCLE = 0.02
         network.connect(interface=cfg.can.interface, channel=cfg.can.channel, bitrate=cfg.can.bitrate)
-        network.install_rx_taps()
         self.network = network
         self.master = Epos4Master(network, self.node_ids, rpdo=RPDO_CSP, tpdos=COMPACT_TPDOS,
                                   master_node_id=cfg.can.master_node_id)

@@ -311,8 +311,7 @@ class BotaEmulator:
         if len(w) != 6:
             raise ValueError(f"wrench_source must return 6 values, got {len(w)}")
         offsets = self.offsets
-        out = [a - b for a, b in zip(w, offsets, strict=True)] if len(offsets) == 6 else \
-            [w[k] - offsets[k] for k in range(6)]
+        out = [a - b for a, b in zip(w, offsets, strict=True)]
         status = self.status_bits
         if max(abs(out[0]), abs(out[1]), abs(out[2])) > self.range_N or \
                 max(abs(out[3]), abs(out[4]), abs(out[5])) > self.range_Nm:

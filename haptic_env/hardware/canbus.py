@@ -9,8 +9,8 @@ Here:
 
 * `LockStepNetwork` is a canopen `Network` whose bus is read by a `BusReceiver` instead of a `Notifier`:
   between cycles a background thread reads and dispatches every frame (SDO answers, NMT boot-up,
-  heartbeats, EMCY) as the notifier did; during a cycle (`BusReceiver.cycle()`, used by
-  `Epos4Master.step`) that thread is parked and the control loop itself calls `bus.recv` and dispatches
+  heartbeats, EMCY) as the notifier did; during a cycle (`BusReceiver.begin_cycle()` to `end_cycle()`,
+  in `Epos4Master.step`) that thread is parked and the control loop itself calls `bus.recv` and dispatches
   what arrives to the same listeners, in the same order. This works on any python-can bus (a real
   adapter too); a frame sent outside a cycle (an SDO request, an NMT command) wakes the thread again at
   once, and it also resumes by itself when no cycle ran for `idle_s`.
@@ -25,12 +25,11 @@ Here:
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
@@ -88,19 +87,9 @@ class BusReceiver:
             self.exception = exc
             logger.error("CAN receive thread stopped: %s", exc)
 
-    @contextlib.contextmanager
-    def cycle(self) -> Iterator[BusReceiver]:
-        """Park the thread and hold the bus for the caller (waits at most `poll_s` for a running receive)."""
-        self.begin_cycle()
-        try:
-            yield self
-        except BaseException:
-            self.abort_cycle()
-            raise
-        self.end_cycle()
-
-    # `cycle()` in three calls, for a loop that runs one cycle per millisecond (a generator-based context
-    # manager costs several microseconds): begin, then end after a cycle that completed, or abort
+    # a cycle in three calls, not a context manager, for a loop that runs one cycle per millisecond (a
+    # generator-based context manager costs several microseconds): begin, then end after a cycle that
+    # completed, or abort after one that raised
     def begin_cycle(self) -> None:
         """Park the thread and take the bus (waits at most `poll_s` for a running receive)."""
         self._parked_until = time.monotonic() + self.idle_s
@@ -116,13 +105,13 @@ class BusReceiver:
         self._lock.release()
 
     def drain(self) -> None:
-        """Dispatch every frame already received (inside `cycle()`)."""
+        """Dispatch every frame already received (inside a cycle)."""
         recv = self.bus.recv
         while (msg := recv(0.0)) is not None:
             self._dispatch(msg)
 
     def recv(self, timeout_s: float) -> can.Message | None:
-        """Receive one frame within `timeout_s` and dispatch it (inside `cycle()`)."""
+        """Receive one frame within `timeout_s` and dispatch it (inside a cycle)."""
         msg = self.bus.recv(timeout_s)
         if msg is not None:
             self._dispatch(msg)

@@ -825,11 +825,10 @@ class Epos4Master:
         rx = getattr(self.network, "receiver", None)
         if rx is None:
             return self._step_threaded(send_rpdo, timeout_s, readings)
-        rx.begin_cycle()  # rx.cycle() without a generator-based context manager (every cycle)
+        rx.begin_cycle()
         try:
             rx.drain()  # what arrived since the last cycle (heartbeats, EMCY, event TPDOs), in order
-            if self.heartbeat_timeout_s is not None:
-                self._check_heartbeats()
+            self._check_heartbeats()
             before = [list(d._rx_counts) for d in self.drives]
             self.network.in_cycle = True
             try:

@@ -253,11 +253,6 @@ class TappedNetwork(LockStepNetwork):
     def __init__(self, taps: Sequence[can.Listener] = ()) -> None:
         super().__init__(taps=taps)
 
-    def install_rx_taps(self) -> None:
-        """Kept for callers of the notifier-based version: the taps are the receiver's first listeners."""
-        if self.receiver is None:
-            raise RuntimeError("connect() the network first")
-
 
 # ------------------------------------------------------------------------------------------ decoding
 @dataclass
@@ -328,14 +323,12 @@ class BusDecoder(can.Listener):
         self.rpdo = rpdo
         self.tpdos = list(tpdos)
         self._index = {nid: k for k, nid in enumerate(self.node_ids)}
-        self._tpdo_cob: dict[int, tuple[int, PdoLayout]] = {}
         # per TPDO COB-ID, everything its frames need, looked up once here (hashing a frozen PdoLayout for
         # its codec on every frame was a visible share of a cycle): drive, layout, struct, keys, carries
         # the statusword, cyclic
         self._tpdo_fast: dict[int, tuple[int, PdoLayout, struct.Struct, tuple[tuple[int, int], ...], bool, bool]] = {}
         for k, nid in enumerate(self.node_ids):
             for n, layout in enumerate(self.tpdos, start=1):
-                self._tpdo_cob[0x80 + 0x100 * n + nid] = (k, layout)
                 st, keys = _codec(layout)
                 self._tpdo_fast[0x80 + 0x100 * n + nid] = (k, layout, st, keys, _SW in keys, layout.cyclic)
         self._rpdo_cob = {0x200 + nid: k for k, nid in enumerate(self.node_ids)}

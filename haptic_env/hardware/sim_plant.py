@@ -77,9 +77,9 @@ class SimRigPlant:
                 drive._plant_servo = drive.servo  # type: ignore[attr-defined]
                 drive.servo = self._make_servo(k)  # instance attribute shadows the method
         self._counts = np.array(sample.encoder_counts, dtype=np.int64)
-        self._velocity_rpm = np.zeros(2)
         self.last_sample = sample
-        self._feedback: list[AxisFeedback] | None = None
+        self._feedback = [AxisFeedback(float(self._counts[k]), 0.0, float(sample.motor_current_mA[k]))
+                          for k in range(2)]  # at rest until the first period
         return sample
 
     def _make_servo(self, k: int):  # noqa: ANN202 - a closure with AxisDrive.servo's signature
@@ -158,18 +158,12 @@ class SimRigPlant:
         p0, p1 = self._counts
         v0 = float(counts[0] - int(p0)) / period_s * 60.0 / r0
         v1 = float(counts[1] - int(p1)) / period_s * 60.0 / r1
-        self._velocity_rpm = [v0, v1]
         self._counts = counts
         i0, i1 = sample.motor_current_mA
         self._feedback = [AxisFeedback(float(counts[0]), v0, float(i0)), AxisFeedback(float(counts[1]), v1, float(i1))]
 
     def feedback(self) -> Sequence[AxisFeedback]:
-        fb = self._feedback
-        if fb is None:
-            s = self.last_sample
-            fb = self._feedback = [AxisFeedback(float(self._counts[k]), float(self._velocity_rpm[k]),
-                                                float(s.motor_current_mA[k])) for k in range(2)]
-        return fb
+        return self._feedback
 
     # ------------------------------------------------------------------ extras
     def render(self) -> np.ndarray:
