@@ -57,7 +57,7 @@ from haptic_env.params import RigParams
 
 from .bota import BotaReading, BotaSensor
 from .camera import CameraFrame, OpenCVCamera, RenderedCamera
-from .cia402 import DriveState, decode_statusword
+from .cia402 import DriveState, decode_statusword, state_or_none
 from .config import RigConfig, drive_settings, emulated_config, load_rig_config
 from .epos4_master import COMPACT_TPDOS, RPDO_CSP, Epos4Error, Epos4Master, LockStepTimeout, pdo_bus_load_pct
 from .epos4_od import fault_name
@@ -301,37 +301,13 @@ class SampleAssembler:
                       status=status)
 
 
-_STATE_NAMES: dict[int, str] = {}
 _POSITION = (0x6064, 0)
-_STATES: dict[int, DriveState | None] = {}
-
-
-def _state_of(statusword: int) -> DriveState | None:
-    """decode_statusword(sw), or None where it raises, memoised (two statuswords per cycle, few values)."""
-    try:
-        return _STATES[statusword]
-    except KeyError:
-        pass
-    try:
-        state: DriveState | None = decode_statusword(statusword)
-    except ValueError:
-        state = None
-    if len(_STATES) < 4096:
-        _STATES[statusword] = state
-    return state
 
 
 def _state_name(statusword: int) -> str:
-    """decode_statusword(sw).value, or "UNKNOWN", memoised (two statuswords per cycle, few distinct values)."""
-    name = _STATE_NAMES.get(statusword)
-    if name is None:
-        try:
-            name = decode_statusword(statusword).value
-        except ValueError:
-            name = "UNKNOWN"
-        if len(_STATE_NAMES) < 4096:
-            _STATE_NAMES[statusword] = name
-    return name
+    """decode_statusword(sw).value, or "UNKNOWN"."""
+    state = state_or_none(statusword)
+    return state.value if state is not None else "UNKNOWN"
 
 
 def sample_row(s: Sample, force_N: float) -> list[Any]:
@@ -628,7 +604,7 @@ class CanBackend(Backend):
             if f.code:
                 return f"node {f.node_id} ({names[f.node_id]}): EMCY 0x{f.code:04X} {f.name}"
         for k, sw in enumerate(data.statuswords):
-            state = _state_of(sw)
+            state = state_or_none(sw)
             if state is not DriveState.OPERATION_ENABLED:
                 fault = self.assembler.fault[k]
                 extra = f" (fault 0x{fault:04X} {fault_name(fault)})" if fault else ""

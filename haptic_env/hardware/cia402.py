@@ -25,6 +25,7 @@ with quick stop option 0..4), 13 any -> FRA (fault), 14 FRA -> fault (reaction c
 from __future__ import annotations
 
 import enum
+import functools
 from dataclasses import dataclass, field
 
 
@@ -84,6 +85,16 @@ def decode_statusword(statusword: int) -> DriveState:
         if statusword & mask == value:
             return state
     raise ValueError(f"statusword 0x{statusword:04X} encodes no CiA 402 state")
+
+
+@functools.lru_cache(maxsize=4096)
+def state_or_none(statusword: int) -> DriveState | None:
+    """`decode_statusword`, or None where no state matches; memoised (the master and the backend decode
+    every cycle's statuswords, which take few distinct values)."""
+    try:
+        return decode_statusword(statusword)
+    except ValueError:
+        return None
 
 
 def state_bits(state: DriveState) -> int:

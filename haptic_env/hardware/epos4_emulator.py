@@ -329,8 +329,6 @@ class Epos4DriveEmulator:
         """`_set` for each ((index, subindex), value) in turn (one call for the values of one SYNC step)."""
         packers, vals, dirty = self._packers, self._vals, self._dirty
         for key, value in items:
-            if key[0] == 0x60C2:
-                self.rig._period_s = None
             p = packers.get(key, False)
             if p is False:
                 p = self._packer(key)
@@ -362,8 +360,6 @@ class Epos4DriveEmulator:
 
     def _store_raw(self, index: int, subindex: int, raw: bytes) -> None:
         """Store bytes (an RPDO field, as they came); the value is decoded when read."""
-        if index == 0x60C2:
-            self.rig._period_s = None
         self.node.data_store.setdefault(index, {})[subindex] = raw
         key = (index, subindex)
         self._vals.pop(key, None)
@@ -426,7 +422,6 @@ class Epos4DriveEmulator:
 
     def _reset(self, application: bool) -> None:
         self.node.nmt.stop_heartbeat()
-        self.rig._period_s = None
         self._flush_store()
         self._vals.clear()
         if application:
@@ -609,8 +604,6 @@ class Epos4DriveEmulator:
         """After a value was stored by SDO (or any `set_data`)."""
         self._vals.pop((index, subindex), None)
         self._dirty.discard((index, subindex))
-        if index == 0x60C2:
-            self.rig._period_s = None
         if self._pdo_numbers(index) is not None:
             self._rebuild_pdos()
         elif index == 0x1016:
@@ -660,7 +653,7 @@ class Epos4DriveEmulator:
                     p = self._packer((index, sub))
                 except SdoAbortedError:  # an object the dictionary lacks: `_write_rpdo`'s general path
                     p = None
-                if p is None or p[0].size * 8 != bits or index == 0x60C2:  # (0x60C2: `_store_raw` clears a cache)
+                if p is None or p[0].size * 8 != bits:
                     codec = None
                     break
                 fmt += p[0].format.lstrip("<")
@@ -1234,7 +1227,6 @@ class Epos4RigEmulator:
         self._lock = threading.RLock()
         self.network = _EmulatorNetwork()
         self.network.NOTIFIER_CYCLE = 0.02  # fast shutdown
-        self._period_s: float | None = None  # `sync_period_s()` cache
         self.drives = [Epos4DriveEmulator(self, nid, k, **(od_kwargs or {})) for k, nid in enumerate(ids)]
         self.sync_count = 0
         self.sim_time_s = 0.0
@@ -1307,14 +1299,7 @@ class Epos4RigEmulator:
                 d._hold_inc = fb.position_inc
 
     def sync_period_s(self) -> float:
-        """0x60C2 of the first drive (s); cached until a drive's 0x60C2 changes or a drive resets (every
-        `_set`, `_store_raw`, SDO write or reset of 0x60C2 clears `_period_s`)."""
-        period = self._period_s
-        if period is None:
-            period = self._period_s = self._read_sync_period_s()
-        return period
-
-    def _read_sync_period_s(self) -> float:
+        """0x60C2 of the first drive (s); a warning (once) when the drives disagree."""
         periods = [d.sync_period_s() for d in self.drives]
         if not self._period_warned and any(abs(p - periods[0]) > 1e-12 for p in periods):
             self._period_warned = True

@@ -52,6 +52,7 @@ from .cia402 import (
     SW_TARGET_REACHED,
     DriveState,
     decode_statusword,
+    state_or_none,
 )
 from .epos4_od import (
     DEVICE_TYPE_CIA402_SERVO,
@@ -181,7 +182,6 @@ TPDO_STATUSWORD = PdoLayout.of("statusword on change", (0x6041, 0, 16), transmis
 COMPACT_TPDOS = (TPDO_POSITION_CURRENT, TPDO_STATUSWORD)
 
 _TARGET_INDICES = {0x607A: 8, 0x60FF: 9, 0x6071: 10}  # target object -> CSP/CSV/CST
-_STATES: dict[int, DriveState] = {}  # statusword -> decoded state (memo: read every cycle, few distinct values)
 
 
 def interpolation_period(sync_period_s: float) -> tuple[int, int]:
@@ -603,14 +603,9 @@ class Epos4Drive:
             values = dict(self._values)
             rx_time = self._rx_time
         sw = values.get((0x6041, 0), 0)
-        state = _STATES.get(sw)
+        state = state_or_none(sw)
         if state is None:
-            try:
-                state = decode_statusword(sw)
-            except ValueError:
-                state = DriveState.NOT_READY_TO_SWITCH_ON
-            if len(_STATES) < 4096:
-                _STATES[sw] = state
+            state = DriveState.NOT_READY_TO_SWITCH_ON
         if (0x30D1, 1) in values:
             current: float | None = float(values[(0x30D1, 1)])
         elif (0x30D2, 1) in values:
