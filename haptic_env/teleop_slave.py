@@ -41,12 +41,12 @@ from dataclasses import dataclass
 
 import control as ct
 
-from controllers import cascade_gains
 from controllers.stability import LinearEnvironment, SampledSlave, SlaveTracking
 from controllers.teleop import SlaveReading
 from haptic_env.backend import TOOL_AXIS, AxisSetpoints, Backend, DriveMode
 from haptic_env.estimation import EstimatorCalibration, RigEstimator
 from haptic_env.params import RigParams
+from haptic_env.sim.drive import AxisDrive, rig_drives
 
 __all__ = [
     "RigSlave",
@@ -280,9 +280,8 @@ def rig_slave_tracking(rig: RigParams, environment: LinearEnvironment | None = N
     """
     ax, motor, drive = rig.tool_axis, rig.motor, rig.drive
     r = ax.m_per_motor_rad
-    inertia = motor.rotor_inertia_kg_m2 + ax.carriage_mass_kg * r**2  # as SimBackend builds the drive
-    gains = cascade_gains(inertia, motor.torque_constant_Nm_A, drive.velocity_bandwidth_Hz,
-                          drive.position_bandwidth_Hz, drive.velocity_integral_ratio)
+    tool_drive = rig_drives(rig)[0]  # as SimBackend builds it
+    inertia, gains = tool_drive.inertia, tool_drive.cascade.gains
     ke = 0.0 if environment is None else environment.stiffness_N_per_m
     be = 0.0 if environment is None else environment.damping_Ns_per_m
     s = ct.tf("s")
@@ -483,12 +482,12 @@ def rig_mechanics_step(rig: RigParams, indentation_m: float = DEFAULT_INDENTATIO
     return a, b, cf.reshape(1, -1), df.reshape(1, -1), info
 
 
-def _drive_rows(rig: RigParams, load_inertia_kg_m2: float, m_per_motor_rad: float, n_x: int, iq: int, iv: int):
-    """One servo period of ``haptic_env.sim.drive.AxisDrive`` in position mode, as linear maps.
+def _drive_rows(drive: AxisDrive, n_x: int, iq: int, iv: int):
+    """One servo period of ``drive`` (``haptic_env.sim.drive.AxisDrive``) in position mode, as linear maps.
 
     State of the drive: s = (observer angle, observer velocity, velocity-PI integral, winding current,
     current-PI integral); inputs: the mechanical state x (n_x; angle and speed read from qpos[iq] and
-    qvel[iv] through 1 / m_per_motor_rad) and the references (position rad, velocity rad/s). Returns
+    qvel[iv] through the drive's rad per carriage metre) and the references (position rad, velocity rad/s). Returns
     (S_x, S_s, S_w, T_x, T_s, T_w): s+ = S_x x + S_s s + S_w w and torque = T_x x + T_s s + T_w w, with the
     blocks of the simulation itself: ``TrackingObserver`` (forward Euler, velocity estimate after the
     update), ``CascadeController`` (position P + velocity feed-forward, PI with the integral updated after
@@ -497,18 +496,9 @@ def _drive_rows(rig: RigParams, load_inertia_kg_m2: float, m_per_motor_rad: floa
     are left out (the operating point is far from them)."""
     import numpy as np
 
-    from controllers import TrackingObserver
-    from haptic_env.sim.motor import CurrentLoop
-
-    motor, drive = rig.motor, rig.drive
-    dt = rig.physics_timestep_s
-    inertia = motor.rotor_inertia_kg_m2 + load_inertia_kg_m2
-    gains = cascade_gains(inertia, motor.torque_constant_Nm_A, drive.velocity_bandwidth_Hz,
-                          drive.position_bandwidth_Hz, drive.velocity_integral_ratio)
-    obs = TrackingObserver(drive.observer_bandwidth_Hz, dt)
-    cl = CurrentLoop(motor, drive, dt)
-    an, bn, cm, dm = cl.step_maps
-    rad = 1.0 / m_per_motor_rad
+    dt, gains, obs = drive.dt_s, drive.cascade.gains, drive.observer
+    an, bn, cm, dm = drive.current_loop.step_maps
+    rad = drive.rad_per_m
     ns = 5
     # row vectors over the stacked vector v = (x, s, w): angle, speed, drive states, references
     nv_ = n_x + ns + 2
@@ -532,7 +522,7 @@ def _drive_rows(rig: RigParams, load_inertia_kg_m2: float, m_per_motor_rad: floa
     cur1 = an[0, 0] * cur + an[0, 1] * cint + bn[0, 0] * u + bn[0, 1] * speed
     cint1 = an[1, 0] * cur + an[1, 1] * cint + bn[1, 0] * u + bn[1, 1] * speed
     s_next = np.vstack([th_h1, om_h1, integ1, cur1, cint1])
-    torque = motor.torque_constant_Nm_A * i_mean
+    torque = drive.torque_constant * i_mean
     cut = (slice(0, n_x), slice(n_x, n_x + ns), slice(n_x + ns, nv_))
     return tuple(s_next[:, c] for c in cut) + tuple(torque[c].reshape(1, -1) for c in cut)
 
@@ -550,12 +540,9 @@ def rig_servo_model(rig: RigParams, indentation_m: float = DEFAULT_INDENTATION_M
     a, b, cf, df, info = rig_mechanics_step(rig, indentation_m)
     n_x = a.shape[0]
     nv = info["nv"]
-    tool, tissue = rig.tool_axis, rig.tissue_axis
-    phantom_mass = rig.phantom.n_columns * rig.phantom.column_mass_kg
-    loads = ((tool, tool.carriage_mass_kg * tool.m_per_motor_rad**2, info["tool_q"], nv + info["tool_v"]),
-             (tissue, (tissue.carriage_mass_kg + phantom_mass) * tissue.m_per_motor_rad**2, info["tissue_q"],
-              nv + info["tissue_v"]))  # load inertias as SimBackend builds its drives
-    rows = [_drive_rows(rig, load, ax.m_per_motor_rad, n_x, iq, iv) for ax, load, iq, iv in loads]
+    tool_drive, tissue_drive = rig_drives(rig)  # as SimBackend builds them
+    rows = [_drive_rows(tool_drive, n_x, info["tool_q"], nv + info["tool_v"]),
+            _drive_rows(tissue_drive, n_x, info["tissue_q"], nv + info["tissue_v"])]
     n = n_x + 10
     # torque = T_x x + T_s s + T_w w per axis; the tissue drive's references are 0 (deviations)
     t_full = np.zeros((2, n))
@@ -565,7 +552,7 @@ def rig_servo_model(rig: RigParams, indentation_m: float = DEFAULT_INDENTATION_M
         t_full[j, n_x + 5 * j:n_x + 5 * j + 5] = ts
         if j == 0:
             t_w[j] = tw
-    rad = 1.0 / tool.m_per_motor_rad
+    rad = tool_drive.rad_per_m
     t_w = t_w * rad  # references in carriage m and m/s
     big_a = np.zeros((n, n))
     big_b = np.zeros((n, 2))

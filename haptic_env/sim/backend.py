@@ -17,7 +17,7 @@ import numpy as np
 from haptic_env.backend import AxisSetpoints, Backend, DriveMode, GroundTruth, Sample
 from haptic_env.params import RigParams
 from haptic_env.sim.deformation import area_loss_m2, deformation_from_loss_pct, reference_area_loss_m2
-from haptic_env.sim.drive import AxisDrive
+from haptic_env.sim.drive import rig_drives
 from haptic_env.sim.model import RigModel
 from haptic_env.sim.sensors import CurrentReadout, FTSensorModel
 
@@ -49,14 +49,7 @@ class SimBackend(Backend):
         rig = self.rig
         self._rm = rig_model(rig)
         self._data = mujoco.MjData(self._rm.model)
-        dt = rig.physics_timestep_s
-        # load inertia at the motor shaft = moving mass x (r / N)^2
-        self.drives = [
-            AxisDrive(rig.tool_axis, rig.motor, rig.drive, dt,
-                      rig.tool_axis.carriage_mass_kg * rig.tool_axis.m_per_motor_rad**2),
-            AxisDrive(rig.tissue_axis, rig.motor, rig.drive, dt,
-                      (rig.tissue_axis.carriage_mass_kg + self._phantom_mass()) * rig.tissue_axis.m_per_motor_rad**2),
-        ]
+        self.drives = rig_drives(rig)
         self.current_readout = CurrentReadout(rig.drive)
         self.ft = FTSensorModel(rig.ft_sensor)
         self._reference_loss_m2 = reference_area_loss_m2(rig)
@@ -75,10 +68,6 @@ class SimBackend(Backend):
         MjData: mj_resetData and mj_step write into them in place)."""
         d = self._data
         self._qpos, self._qvel, self._ctrl, self._sensordata = d.qpos, d.qvel, d.ctrl, d.sensordata
-
-    def _phantom_mass(self) -> float:
-        ph = self.rig.phantom
-        return ph.n_columns * ph.column_mass_kg
 
     @property
     def model(self) -> mujoco.MjModel:

@@ -16,7 +16,7 @@ import math
 
 from controllers import CascadeController, TrackingObserver, TrapezoidalProfile, cascade_gains
 from haptic_env.backend import DriveMode
-from haptic_env.params import AxisKinematics, DriveParams, MotorParams
+from haptic_env.params import AxisKinematics, DriveParams, MotorParams, RigParams
 from haptic_env.sim.motor import CurrentLoop
 
 FAULT_FOLLOWING_ERROR = 0x8611
@@ -215,3 +215,13 @@ class AxisDrive:
         if self.mode is DriveMode.PROFILE_POSITION:
             return self.profile is None or self.time >= self.profile.t_end
         return True
+
+
+def rig_drives(rig: RigParams) -> list[AxisDrive]:
+    """The rig's tool and tissue drives as the simulation builds them, at the physics step: load inertia at
+    the motor shaft = moving mass (carriage; for the tissue axis also the phantom's columns) x (m/rad)^2."""
+    tool, tissue, ph = rig.tool_axis, rig.tissue_axis, rig.phantom
+    dt = rig.physics_timestep_s
+    return [AxisDrive(tool, rig.motor, rig.drive, dt, tool.carriage_mass_kg * tool.m_per_motor_rad**2),
+            AxisDrive(tissue, rig.motor, rig.drive, dt,
+                      (tissue.carriage_mass_kg + ph.n_columns * ph.column_mass_kg) * tissue.m_per_motor_rad**2)]
