@@ -129,26 +129,25 @@ class _Loop:
             out[i : i + 8192] += (self.c @ x)[:, 0, 0]
         return out
 
+    def _modal_sum(self, s: np.ndarray) -> np.ndarray:
+        lam, r = self._modal  # type: ignore[misc]
+        out = np.full(s.shape, self.d, dtype=complex)
+        for i in range(0, s.size, 8192):
+            chunk = s[i : i + 8192]
+            out[i : i + 8192] += (1.0 / (chunk[:, None] - lam[None, :])) @ r
+        return out
+
     def __call__(self, s: np.ndarray) -> np.ndarray:
         s = np.atleast_1d(np.asarray(s, dtype=complex))
-        out = np.full(s.shape, self.d, dtype=complex)
         if self.n == 0:
-            return out
-        if self._modal is not None:
-            lam, r = self._modal
-            if not self._modal_checked:
-                probe = s[np.linspace(0, s.size - 1, min(s.size, 16)).astype(int)]
-                ref = self._direct(probe)
-                fast = self.d + (1.0 / (probe[:, None] - lam[None, :])) @ r
-                self._modal_checked = True
-                if not np.all(np.abs(fast - ref) <= 1e-9 * np.maximum(np.abs(ref), 1.0)):
-                    self._modal = None
-            if self._modal is not None:
-                for i in range(0, s.size, 8192):
-                    chunk = s[i : i + 8192]
-                    out[i : i + 8192] += (1.0 / (chunk[:, None] - lam[None, :])) @ r
-                return out
-        return self._direct(s)
+            return np.full(s.shape, self.d, dtype=complex)
+        if self._modal is not None and not self._modal_checked:
+            probe = s[np.linspace(0, s.size - 1, min(s.size, 16)).astype(int)]
+            ref = self._direct(probe)
+            self._modal_checked = True
+            if not np.all(np.abs(self._modal_sum(probe) - ref) <= 1e-9 * np.maximum(np.abs(ref), 1.0)):
+                self._modal = None
+        return self._modal_sum(s) if self._modal is not None else self._direct(s)
 
     def closed_loop_poles(self, gain: float = 1.0) -> np.ndarray:
         """Poles of 1 + g L = 0 (unity negative feedback)."""

@@ -247,14 +247,17 @@ class SampledSlave:
             ["xs", "vs", "fe"],
         )
 
+    def _response(self, z: np.ndarray) -> np.ndarray:
+        """C (z I - A)^-1 B at each z: (len(z), 3) complex, columns (x_s, v_s, f_e) per unit x_c."""
+        g = self.system
+        a, b, c = (np.asarray(x, dtype=float) for x in (g.A, g.B, g.C))
+        eye = np.eye(a.shape[0])
+        return np.array([c @ np.linalg.solve(zi * eye - a, b) for zi in z])[:, :, 0]
+
     def frequency_response(self, omega_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x_s / x_c, f_e / x_c) at z = exp(j w dt) for frequencies ``omega_rad_s`` (rad/s)."""
         w = np.atleast_1d(np.asarray(omega_rad_s, dtype=float))
-        g = self.system
-        a, b, c = (np.asarray(x, dtype=float) for x in (g.A, g.B, g.C))
-        z = np.exp(1j * w * self.dt_s)
-        eye = np.eye(a.shape[0])
-        out = np.array([c @ np.linalg.solve(zi * eye - a, b) for zi in z])[:, :, 0]
+        out = self._response(np.exp(1j * w * self.dt_s))
         return out[:, 0], out[:, 2]
 
     def impedance(self, omega_rad_s: np.ndarray) -> np.ndarray:
@@ -275,9 +278,7 @@ class SampledSlave:
         a, b, c = (np.asarray(x, dtype=float) for x in (g.A, g.B, g.C))
         if np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
             raise ValueError("SampledSlave.minimal: the system must be stable")
-        z = np.exp(1j * np.linspace(1e-3, np.pi, n_grid))
-        eye = np.eye(a.shape[0])
-        resp = np.abs(np.array([c @ np.linalg.solve(zi * eye - a, b) for zi in z])[:, :, 0])
+        resp = np.abs(self._response(np.exp(1j * np.linspace(1e-3, np.pi, n_grid))))
         scale = np.maximum(resp.max(axis=0), 1e-300)
         cs = c / scale[:, None]
         p = solve_discrete_lyapunov(a, b @ b.T)
