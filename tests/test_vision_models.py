@@ -93,6 +93,41 @@ def test_estimator_matches_training_predictions(estimator, trained):
     assert one.deformation_pct == pytest.approx(out["deformation_pct"][0], abs=1e-4)
 
 
+def test_observation_path_gives_predicts_numbers(estimator, trained):
+    """probabilities_and_deformation (what an env's observation takes) is predict without the rest."""
+    for img in trained["te"]["images"][:5]:
+        probs, pct = estimator.probabilities_and_deformation(img)
+        one = estimator.predict(img)
+        assert np.array_equal(probs, one.probabilities)
+        assert pct == one.deformation_pct
+    no_regressor = DeformationEstimator.from_training(trained["clf"])
+    assert np.isnan(no_regressor.probabilities_and_deformation(img)[1])
+    with pytest.raises(TypeError, match="uint8"):
+        estimator.probabilities_and_deformation(img.astype(np.float32))
+
+
+@pytest.mark.parametrize("mode", ["per_image", "dataset"])
+def test_network_input_normalisation_against_channel_statistics(mode):
+    """Oracle: float64 channel means and standard deviations by numpy, (x - mean) / std per channel."""
+    from vision.image import Normalisation, to_network_input
+
+    rng = np.random.default_rng(3)
+    imgs = rng.integers(0, 256, (3, 20, 28, 3), dtype=np.uint8)
+    imgs[2] = 9  # a flat image: its std is floored at 2.55 (0.01 on the 0-1 scale)
+    norm = Normalisation(mode=mode, mean=(0.4, 0.5, 0.6), std=(0.2, 0.25, 0.3))
+    out = to_network_input(imgs, norm)
+    assert out.shape == (3, 3, 20, 28) and out.dtype == np.float32 and out.flags.c_contiguous
+    x = imgs.astype(np.float64).transpose(0, 3, 1, 2)
+    if mode == "per_image":
+        mean = x.mean(axis=(2, 3), keepdims=True)
+        std = np.maximum(x.std(axis=(2, 3), keepdims=True), 2.55)
+        want = (x - mean) / std
+    else:
+        want = (x / 255.0 - np.array(norm.mean)[:, None, None]) / np.array(norm.std)[:, None, None]
+    assert np.allclose(out, want, atol=1e-5)
+    assert np.array_equal(to_network_input(imgs[1], norm), out[1:2])
+
+
 def test_save_load_and_onnx_round_trips(estimator, trained, tmp_path):
     imgs = trained["te"]["images"][:16]
     ref = estimator.predict_batch(imgs)

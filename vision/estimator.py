@@ -402,10 +402,8 @@ class DeformationEstimator:
             "expected_pct": np.atleast_1d(expected_deformation_pct(probs, self.levels_pct)),
             "calibrated_pct": (np.atleast_1d(self.probability_map(raw_probs)) if self.probability_map
                                else np.full(n, np.nan)),
-            "deformation_pct": np.full(n, np.nan),
+            "deformation_pct": self._regressed_pct(inputs, n),
         }
-        if self.has_regressor:
-            out["deformation_pct"] = np.clip(self._runners["regressor"](inputs["regressor"]) * 100, 0, 100)
         scal = self._scalars(n, force_N, knife_position_m)
         if scal is not None:
             out["multimodal_pct"] = np.clip(self._runners["multimodal"](inputs["multimodal"], scal) * 100,
@@ -416,6 +414,21 @@ class DeformationEstimator:
             areas = np.array([contour_area_px(c, self.contour_config) for c in crops])
             out["contour_pct"] = np.atleast_1d(self.contour_map(areas))
         return out
+
+    def _regressed_pct(self, inputs: dict[str, np.ndarray], n: int) -> np.ndarray:
+        """The regressor's deformation (%, 0-100, shape (n,)) of prepared inputs; NaN without a regressor."""
+        if not self.has_regressor:
+            return np.full(n, np.nan)
+        return np.clip(self._runners["regressor"](inputs["regressor"]) * 100, 0, 100)
+
+    def probabilities_and_deformation(self, image: np.ndarray) -> tuple[np.ndarray, float]:
+        """One RGB uint8 frame (H, W, 3) -> (class probabilities (4,), regressed deformation %): the same
+        numbers as `predict`'s `probabilities` and `deformation_pct`, without its other estimates (an
+        environment's observation holds only these two, once per camera frame)."""
+        check_rgb_image(image)
+        inputs = self._inputs([crop_roi(image, self.roi)])
+        probs = softmax_probs(self._runners["classifier"](inputs["classifier"]), self.temperature)
+        return probs[0], float(self._regressed_pct(inputs, 1)[0])
 
     def predict(
         self, image: np.ndarray, force_N: float | None = None, knife_position_m: float | None = None,

@@ -108,22 +108,27 @@ def to_network_input(images: np.ndarray, norm: Normalisation) -> np.ndarray:
 
     'per_image': (x - mean_c) / max(std_c, 2.55) per image and channel on the 0-255 scale (= std floor
     0.01 on the 0-1 scale); the statistics come from `cv2.meanStdDev` (several times faster than numpy
-    reductions over strided axes, which matters at one frame per camera period).
+    reductions over strided axes, which matters at one frame per camera period). Each image is made
+    channel-first before the float32 arithmetic, so that every operation runs along rows of h x w values
+    (over the interleaved channels numpy's broadcast loops run 3 values at a time, 5x slower).
     """
     if images.ndim == 3:
         images = images[None]
     n, h, w, _ = images.shape
-    out = np.empty((n, 3, h, w), dtype=np.float32)
+    out = np.empty((n, 3, h * w), dtype=np.float32)
     if norm.mode == "per_image":
         for i in range(n):
-            mean, std = cv2.meanStdDev(images[i])
-            x = images[i].astype(np.float32)
-            x -= mean.ravel().astype(np.float32)
-            x *= (1.0 / np.maximum(std.ravel(), 2.55)).astype(np.float32)
-            out[i] = x.transpose(2, 0, 1)
+            mean, std = cv2.meanStdDev(images[i])  # (3, 1) each
+            x = out[i]
+            x[...] = images[i].reshape(-1, 3).T
+            x -= mean.astype(np.float32)
+            x *= (1.0 / np.maximum(std, 2.55)).astype(np.float32)
     else:
-        scale = (1.0 / (255.0 * np.asarray(norm.std))).astype(np.float32)
-        shift = (np.asarray(norm.mean) / np.asarray(norm.std)).astype(np.float32)
+        scale = (1.0 / (255.0 * np.asarray(norm.std))).astype(np.float32)[:, None]
+        shift = (np.asarray(norm.mean) / np.asarray(norm.std)).astype(np.float32)[:, None]
         for i in range(n):
-            out[i] = (images[i].astype(np.float32) * scale - shift).transpose(2, 0, 1)
-    return out
+            x = out[i]
+            x[...] = images[i].reshape(-1, 3).T
+            x *= scale
+            x -= shift
+    return out.reshape(n, 3, h, w)

@@ -262,12 +262,13 @@ class RigEnv(gym.Env):
                     (now - self._next_frame_s) / self._camera_period_s) + 1)
                 t0 = clock()
                 full = self._camera_frame(self.rig.camera.resolution_px)  # the camera's own frame
-                self._frame = self._resize(full, self.image_size)
+                if self.obs_mode is not ObsMode.STATE:
+                    self._frame = self._resize(full, self.image_size)
                 t1 = clock()
                 if self._vision is not None:
-                    out = self._vision.predict(full)  # the vision models resize it as in training
-                    self._vision_probs = np.asarray(out.probabilities, dtype=float)
-                    self._vision_pct = float(out.deformation_pct)
+                    # only what the observation holds (the vision models resize the frame as in training)
+                    probs, self._vision_pct = self._vision.probabilities_and_deformation(full)
+                    self._vision_probs = np.asarray(probs, dtype=float)
                 t_backend += t1 - t0
                 t_est += clock() - t1
         self.timing["backend_s"] += t_backend
