@@ -647,22 +647,26 @@ class Epos4DriveEmulator:
         entry (index, subindex, first byte, end byte), if all are whole integers of their mapped size."""
         codec = self._rpdo_codecs.get(cfg.number, False)
         if codec is False:
-            fmt, fields, offset = "<", [], 0
-            for index, sub, bits in cfg.entries:
-                try:
-                    p = self._packer((index, sub))
-                except SdoAbortedError:  # an object the dictionary lacks: `_write_rpdo`'s general path
-                    p = None
-                if p is None or p[0].size * 8 != bits:
-                    codec = None
-                    break
-                fmt += p[0].format.lstrip("<")
-                fields.append((index, sub, offset, offset + bits // 8))
-                offset += bits // 8
-            else:
-                codec = (struct.Struct(fmt), tuple(fields))
+            try:
+                codec = self._pdo_struct(cfg)
+            except SdoAbortedError:  # an object the dictionary lacks: `_write_rpdo`'s general path
+                codec = None
             self._rpdo_codecs[cfg.number] = codec
         return codec  # type: ignore[return-value]
+
+    def _pdo_struct(self, cfg: PdoConfig) -> tuple[struct.Struct, tuple[tuple[int, int, int, int], ...]] | None:
+        """One struct for a PDO's mapped entries and, per entry, (index, subindex, first byte, end byte), if
+        every entry is a whole integer of its mapped size (else None); raises SdoAbortedError for an object
+        the dictionary lacks."""
+        fmt, fields, offset = "<", [], 0
+        for index, sub, bits in cfg.entries:
+            p = self._packer((index, sub))
+            if p is None or p[0].size * 8 != bits:
+                return None
+            fmt += p[0].format.lstrip("<")
+            fields.append((index, sub, offset, offset + bits // 8))
+            offset += bits // 8
+        return struct.Struct(fmt), tuple(fields)
 
     def _write_rpdo(self, cfg: PdoConfig, data: bytes) -> None:
         offset = 0
@@ -1084,16 +1088,8 @@ class Epos4DriveEmulator:
     def _tpdo_codec(self, cfg: PdoConfig) -> tuple[struct.Struct, tuple[tuple[int, int], ...]] | None:
         """A struct packing the TPDO's entries from their values, if all are whole integers (else None)."""
         if cfg.number not in self._tpdo_codecs:
-            fmt, keys = "<", []
-            for index, sub, bits in cfg.entries:
-                p = self._packer((index, sub))
-                if p is None or p[0].size * 8 != bits:
-                    self._tpdo_codecs[cfg.number] = None
-                    break
-                fmt += p[0].format.lstrip("<")
-                keys.append((index, sub))
-            else:
-                self._tpdo_codecs[cfg.number] = (struct.Struct(fmt), tuple(keys))
+            codec = self._pdo_struct(cfg)
+            self._tpdo_codecs[cfg.number] = None if codec is None else (codec[0], tuple(f[:2] for f in codec[1]))
         return self._tpdo_codecs[cfg.number]
 
     def _tpdo_bytes(self, cfg: PdoConfig) -> bytes:
