@@ -87,6 +87,8 @@ def test_sparse_scan_demonstrator_finds_the_inclusion_with_three_probes():
         u = env.unwrapped  # the observation's scan summary: finished probes and stiffness contrast
         assert obs[19] == pytest.approx(3 / 10 * 2 - 1)
         assert obs[18] == pytest.approx(min(1.0, u.k_max / u.k_min - 1.0), abs=1e-6)
+        # the physics behind it: a uniform phantom gives three like stiffnesses, a stiff inclusion one far above
+        assert (obs[18] < 0.2) if inclusion is None else (obs[18] > 0.4), (inclusion, obs[18])
         assert info["declared_presence"] is (inclusion is not None)
         if inclusion is not None:
             assert abs(info["declared_location_mm"] - inclusion) <= 3.0

@@ -103,11 +103,19 @@ def test_linear_model_from_rig_params():
     assert 0.5 < lin.environment.damping_Ns_per_m < RIG.phantom.relaxation_time_s * k_static
 
 
-def test_operating_indentation_balances_hand_and_reflected_force():
+def test_operating_indentation_balances_hand_and_reflected_force(slave):
     x = operating_indentation(RIG, 200.0, 0.0055, 2.0)
     assert 200.0 * (0.0055 - x) == pytest.approx(2.0 * quasi_static_force_N(RIG, x), rel=1e-3)
     with pytest.raises(ValueError, match="hand_stiffness"):
         operating_indentation(RIG, -1.0, 0.0055, 2.0)
+    # second method: the simulated position-force loop (kf = 2, 4 ms round trip) holds the knife there
+    assert HandImpedance().stiffness_N_per_m == 200.0
+    op = Operator(HandImpedance(), (ProbeAndHold(RIG.contact_travel_m + 0.0055, 0.011, 0.2, 1.0),))
+    rec = TeleopLoop(PositionForceParams(2.0), slave, MasterDeviceParams.touch("depth"), op, ChannelParams(2e-3),
+                     ChannelParams(2e-3), 1e-3, ForceSource.GROUND_TRUTH).run(4.0)
+    hold = rec.t_s >= 3.0
+    assert float(np.mean(rec.x_s_m[hold, 0])) - RIG.contact_travel_m == pytest.approx(x, rel=0.01)
+    assert float(np.mean(rec.f_true_N[hold, 0])) == pytest.approx(quasi_static_force_N(RIG, x), rel=0.01)
 
 
 def sine_response(rig: RigParams, depth_m: float, freqs_hz, amp_m: float, cycles: int = 5, skip: int = 2):
