@@ -7,10 +7,11 @@ Hyper-parameters come from the task's own `agents.toml` (next to its env module,
 algorithm); command-line values override `total_timesteps` and `n_envs`. A `[ppo.pretrain]` table warm-starts
 the policy by behaviour cloning with DAgger from the task's scripted demonstrator before PPO
 (`experiments.behaviour_cloning`); its figures go to summary.json and run.json. Training uses subprocess
-vector envs (`SubprocVecEnv`, `VecMonitor`), SB3's progress bar, an evaluation callback on a separate
-env (best model kept), checkpoints and TensorBoard logs. Writes DIR/model.zip, DIR/best_model.zip,
-DIR/pretrained_model.zip (with a pretrain table), DIR/run.json (env id, algo, hyper-parameters, seed, wall
-time), DIR/evaluations.npz, DIR/learning_curve.png, DIR/tb/ (TensorBoard), DIR/checkpoints/.
+vector envs (`SubprocVecEnv`, each env in SB3's `Monitor` for the episode statistics), SB3's progress bar,
+an evaluation callback on a separate env (best model kept), checkpoints and TensorBoard logs. Writes
+DIR/model.zip, DIR/best_model.zip, DIR/pretrained_model.zip (with a pretrain table), DIR/run.json (env id,
+algo, hyper-parameters, seed, wall time), DIR/evaluations.npz, DIR/learning_curve.png, DIR/tb/
+(TensorBoard), DIR/checkpoints/.
 """
 
 from __future__ import annotations
@@ -65,7 +66,6 @@ def train(env_id: str, algo: str, out: Path, timesteps: int | None = None, n_env
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
-    from stable_baselines3.common.vec_env import VecMonitor
 
     # one learner thread: the subprocess envs occupy the cores, and an oversubscribed torch is many times
     # slower (a 256x256 MLP step: 53 ms with one thread, 600 ms with two, on this 2-core machine under load)
@@ -80,8 +80,9 @@ def train(env_id: str, algo: str, out: Path, timesteps: int | None = None, n_env
     if pretrain_cfg is not None and algo != "ppo":
         raise ValueError(f"a pretrain table is supported for ppo only, not {algo!r}")
     out = prepare_out(out)
-    venv = VecMonitor(make_vec(env_id, n, seed, env_kwargs))
-    eval_env = VecMonitor(make_vec(env_id, 1, seed + 10_000, env_kwargs, subprocess=False))
+    # make_vec_env wraps every env in a Monitor already (a VecMonitor on top would overwrite its statistics)
+    venv = make_vec(env_id, n, seed, env_kwargs)
+    eval_env = make_vec(env_id, 1, seed + 10_000, env_kwargs, subprocess=False)
     cls = {"ppo": PPO, "sac": SAC}[algo]
     if algo == "ppo":
         cfg["n_steps"] = min(int(cfg.get("n_steps", 2048)), max(64, total // n))
