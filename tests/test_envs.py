@@ -186,3 +186,13 @@ def test_can_backend_gives_the_same_observations_as_sim():
     assert o_sim[2] == pytest.approx(o_can[2], abs=0.1)  # velocity / v_max
     sim.close()
     can.close()
+
+
+def test_unit_box_observation_is_nan_to_num_then_clip():
+    from haptic_env.envs.base import unit_box_observation
+
+    x = np.array([0.5, np.nan, np.inf, -np.inf, 2.0, -3.0, -0.0, 1e-300])
+    want = np.clip(np.nan_to_num(x, nan=0.0), -1.0, 1.0).astype(np.float32)
+    got = unit_box_observation(x)
+    assert got.dtype == np.float32 and np.array_equal(got, want)
+    assert np.isnan(x[1])  # the input is left as it was

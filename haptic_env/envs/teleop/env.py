@@ -56,6 +56,7 @@ from controllers.teleop import (
     WaveVariableParams,
     make_architecture,
 )
+from haptic_env.envs.base import unit_box_observation
 from haptic_env.params import RigParams, phantom_preset
 
 _SOURCES = {"fused": ForceSource.FUSED, "ft": ForceSource.FT_RAW, "current": ForceSource.CURRENT,
@@ -215,7 +216,7 @@ class TeleopEnv(gym.Env):
         m = self._master
         obs = np.array([m.x / self.half_workspace_m, m.v / VELOCITY_SCALE_M_S,
                         self._displayed_N / self.max_hand_force_N, self.target_m / self.half_workspace_m])
-        return np.clip(np.nan_to_num(obs), -1.0, 1.0).astype(np.float32)
+        return unit_box_observation(obs)
 
     def _info(self) -> dict[str, Any]:
         r = self._reading
