@@ -53,7 +53,6 @@ class SimBackend(Backend):
         self.current_readout = CurrentReadout(rig.drive)
         self.ft = FTSensorModel(rig.ft_sensor)
         self._reference_loss_m2 = reference_area_loss_m2(rig)
-        self._inc_per_m = (1.0 / rig.tool_axis.m_per_increment, 1.0 / rig.tissue_axis.m_per_increment)
         self._m_per_inc = (rig.tool_axis.m_per_increment, rig.tissue_axis.m_per_increment)
         self._counts = (0, 0)
         self._pitch_m = rig.phantom.column_pitch_m
@@ -167,7 +166,7 @@ class SimBackend(Backend):
         # an MjData attribute access costs about as much as a drive's servo arithmetic
         m = rm.model
         qpos, qvel, ctrl = self._qpos, self._qvel, self._ctrl
-        inc0, inc1 = self._inc_per_m
+        m0, m1 = self._m_per_inc
         floor = math.floor
         tool_drive, tissue_drive = self.drives
         tool_servo, tissue_servo = tool_drive.servo, tissue_drive.servo  # looked up per read (may be wrapped)
@@ -183,9 +182,9 @@ class SimBackend(Backend):
         c0, c1 = self._counts  # the state has not changed since the last sample was made
         for k in range(self.substeps):
             if k:
-                # the same floor quantisation as sensors.encoder_counts, inlined for speed
-                c0 = floor(qpos.item(tq) * inc0 + 1e-9)
-                c1 = floor(qpos.item(sq) * inc1 + 1e-9)
+                # sensors.encoder_counts, inlined for speed (the same division as the sample's counts)
+                c0 = floor(qpos.item(tq) / m0 + 1e-9)
+                c1 = floor(qpos.item(sq) / m1 + 1e-9)
             ctrl[0] = tool_servo(c0, qvel.item(td) * tool_rad_per_m)
             ctrl[1] = tissue_servo(c1, qvel.item(sd) * tissue_rad_per_m)
             mj_step(m, d)
