@@ -114,6 +114,7 @@ _PUBLISH_RANGES = tuple((k, _INT32_MIN, _INT32_MAX) for k in ((0x6064, 0), (0x60
 _PUBLISH_KEYS = tuple(k for k, _, _ in _PUBLISH_RANGES)
 _MOTION_RANGES = (((0x6062, 0), _INT32_MIN, _INT32_MAX), ((0x60F4, 0), _INT32_MIN, _INT32_MAX))
 _MOTION_KEYS = tuple(k for k, _, _ in _MOTION_RANGES)
+_STATUSWORD_RANGE = (((0x6041, 0), 0, 0xFFFF),)
 _MODE_DISPLAY, _TARGET_POSITION, _FE_WINDOW = (0x6061, 0), (0x607A, 0), (0x6065, 0)
 _LIMIT_MIN, _LIMIT_MAX = (0x607D, 1), (0x607D, 2)
 
@@ -245,11 +246,12 @@ class Epos4DriveEmulator:
         self._packers: dict[tuple[int, int], object] = {}
         self._tpdo_codecs: dict[int, tuple[struct.Struct, tuple[tuple[int, int], ...]] | None] = {}
         self._rpdo_codecs: dict[int, tuple[struct.Struct, tuple[tuple[int, int, int, int], ...]] | None] = {}
-        # whether the objects written every SYNC take `_set`'s fast path (`_plain`; None: not known yet)
-        self._publish_plain: bool | None = None
-        self._motion_plain: bool | None = None
-        self._statusword_plain: bool | None = None
         self.node = _EmulatedLocalNode(node_id, self.od, self)
+        # whether the objects written every SYNC take `_set`'s fast path (`_plain`: the dictionary's types and
+        # limits, fixed once it is built)
+        self._publish_plain = self._plain(_PUBLISH_RANGES)
+        self._motion_plain = self._plain(_MOTION_RANGES)
+        self._statusword_plain = self._plain(_STATUSWORD_RANGE)
         self.node.add_write_callback(self._validate_write)
         self.sm = Cia402StateMachine(quick_stop_option=6)
         self._cw = 0
@@ -672,9 +674,7 @@ class Epos4DriveEmulator:
         offset = 0
         cw = None
         mode_written = False
-        codec = self._rpdo_codecs.get(cfg.number, False)
-        if codec is False:
-            codec = self._rpdo_codec(cfg)
+        codec = self._rpdo_codec(cfg)
         if codec is not None and len(data) >= codec[0].size:
             # what `_store_raw` per entry and a later `value()` decode give, in one unpack (every SYNC): the
             # bytes go to the data store as they came and the decoded values straight into the cache
@@ -990,10 +990,7 @@ class Epos4DriveEmulator:
         current = _clip(fb.current_mA, _INT32_MIN, _INT32_MAX)
         nominal_mA = max(int(self.value(0x3001, 1)), 1)  # read before the writes below: none of them is 0x3001
         permille = _clip(1000.0 * fb.current_mA / nominal_mA, _INT16_MIN, _INT16_MAX)
-        plain = self._publish_plain
-        if plain is None:
-            plain = self._publish_plain = self._plain(_PUBLISH_RANGES)
-        if plain:  # what `_set` does for these clipped values (see `_plain`), without its checks (every SYNC)
+        if self._publish_plain:  # what `_set` does for these clipped values (see `_plain`), unchecked (every SYNC)
             vals = self._vals
             vals[0x6064, 0], vals[0x606C, 0] = position, velocity
             vals[0x30D1, 1] = vals[0x30D1, 2] = vals[0x30D0, 0] = current
@@ -1024,10 +1021,7 @@ class Epos4DriveEmulator:
         demand = self._position_demand()
         fe = 0 if demand is None else demand - actual
         shown = demand if demand is not None else actual
-        plain = self._motion_plain
-        if plain is None:
-            plain = self._motion_plain = self._plain(_MOTION_RANGES)
-        if plain and _INT32_MIN <= shown <= _INT32_MAX:  # `_set` without its checks (see `_plain`)
+        if self._motion_plain and _INT32_MIN <= shown <= _INT32_MAX:  # `_set` without its checks (see `_plain`)
             vals = self._vals
             vals[0x6062, 0], vals[0x60F4, 0] = shown, _clip(fe, _INT32_MIN, _INT32_MAX)
             self._dirty.update(_MOTION_KEYS)
@@ -1076,10 +1070,7 @@ class Epos4DriveEmulator:
         elif state is DriveState.QUICK_STOP_ACTIVE and self._ramp_rpm == 0.0:
             extra |= SW_TARGET_REACHED
         sw = self.sm.statusword(extra)
-        plain = self._statusword_plain
-        if plain is None:
-            plain = self._statusword_plain = self._plain((((0x6041, 0), 0, 0xFFFF),))
-        if plain and 0 <= sw <= 0xFFFF:  # `_set` without its checks (see `_plain`)
+        if self._statusword_plain and 0 <= sw <= 0xFFFF:  # `_set` without its checks (see `_plain`)
             self._vals[0x6041, 0] = sw
             self._dirty.add((0x6041, 0))
         else:
@@ -1093,7 +1084,7 @@ class Epos4DriveEmulator:
         return self._tpdo_codecs[cfg.number]
 
     def _tpdo_bytes(self, cfg: PdoConfig) -> bytes:
-        codec = self._tpdo_codecs[cfg.number] if cfg.number in self._tpdo_codecs else self._tpdo_codec(cfg)
+        codec = self._tpdo_codec(cfg)
         if codec is not None:  # the bytes the data store holds (or will hold) for these values
             st, keys = codec
             vals = self._vals
