@@ -292,8 +292,10 @@ def _codec(layout: PdoLayout) -> tuple[struct.Struct, tuple[tuple[int, int], ...
     return codec
 
 
-def _decode(layout: PdoLayout, data: bytes) -> dict[tuple[int, int], int]:
-    unpack, keys = _codec(layout)
+def _decode(layout: PdoLayout, data: bytes,
+            codec: tuple[struct.Struct, tuple[tuple[int, int], ...]] | None = None) -> dict[tuple[int, int], int]:
+    """A PDO frame's values by (index, subindex); `codec`: the layout's `_codec`, if the caller holds it."""
+    unpack, keys = _codec(layout) if codec is None else codec
     if len(data) >= unpack.size:  # precompiled: int.from_bytes per entry was a visible share of a cycle
         return dict(zip(keys, unpack.unpack_from(data), strict=True))
     out, offset = {}, 0  # a short frame: what it holds, as before
@@ -367,8 +369,7 @@ class BusDecoder(can.Listener):
             tp = self._tpdo_fast.get(cob)
             if tp is not None:
                 k, layout, st, keys, has_sw, cyclic = tp
-                v = dict(zip(keys, st.unpack_from(data), strict=True)) if len(data) >= st.size \
-                    else _decode(layout, data)
+                v = _decode(layout, data, (st, keys))
                 if has_sw and _SW in v:
                     self._statuswords[k] = v[_SW]
                 if cyclic and self._open is not None:

@@ -76,7 +76,7 @@ class SimRigPlant:
             if not hasattr(drive, "_plant_servo"):
                 drive._plant_servo = drive.servo  # type: ignore[attr-defined]
                 drive.servo = self._make_servo(k)  # instance attribute shadows the method
-        self._counts = np.array(sample.encoder_counts, dtype=np.int64)
+        self._counts = tuple(sample.encoder_counts.tolist())  # (tool, tissue) increments, as after each period
         self.last_sample = sample
         self._feedback = [AxisFeedback(float(self._counts[k]), 0.0, float(sample.motor_current_mA[k]))
                           for k in range(2)]  # at rest until the first period
