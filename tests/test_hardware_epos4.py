@@ -680,8 +680,8 @@ def test_lock_step_over_a_plain_canopen_network():
 
 
 def test_interpolation_period_written_over_sdo_advances_the_plant():
-    # the emulator caches 0x60C2 between SYNCs: an SDO write of it must reach the next SYNC (oracle: the
-    # plant's clock advances by the period the master wrote)
+    # an SDO write of 0x60C2 must reach the next SYNC, whatever the emulator keeps between SYNCs (oracle:
+    # the plant's clock advances by the period the master wrote)
     with rig() as (emu, master):
         t0 = emu.sim_time_s
         master.step()
