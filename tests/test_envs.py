@@ -196,3 +196,30 @@ def test_unit_box_observation_is_nan_to_num_then_clip():
     got = unit_box_observation(x)
     assert got.dtype == np.float32 and np.array_equal(got, want)
     assert np.isnan(x[1])  # the input is left as it was
+
+
+@pytest.mark.parametrize("obs_mode", ["state", "state+image"])
+def test_reset_renders_only_the_tares_last_frame_and_observes_the_same(obs_mode, monkeypatch):
+    """The reset's tare renders only the frame that the first observation holds; a second env that renders every
+    due frame (the camera's full schedule) gives identical observations through resets and steps."""
+    from haptic_env.envs.base import RigEnv
+    from haptic_env.sim.backend import SimBackend
+
+    renders = []
+    render = SimBackend.render
+    monkeypatch.setattr(SimBackend, "render", lambda self: renders.append(self.last_sample.t_s) or render(self))
+    lean = make("haptic_env/Probe-v0", obs_mode)
+    lean.reset(seed=5)
+    tare_s = lean.unwrapped._estimator.tare_s
+    period_s = lean.unwrapped._camera_period_s
+    assert len(renders) == 1 and tare_s - period_s < renders[0] <= tare_s + lean.unwrapped.control_period_s
+    lean_run = rollout(lean, 5, n=60)
+
+    run_periods = RigEnv._run_periods
+    monkeypatch.setattr(RigEnv, "_run_periods", lambda self, setpoints, superseded_until_s=None:
+                        run_periods(self, setpoints))
+    renders.clear()
+    full = make("haptic_env/Probe-v0", obs_mode)
+    full.reset(seed=5)
+    assert len(renders) >= int(tare_s / period_s)  # every frame that falls due in the tare
+    np.testing.assert_array_equal(flatten(rollout(full, 5, n=60)), flatten(lean_run))

@@ -181,10 +181,12 @@ class RigEnv(gym.Env):
         self._frame: np.ndarray | None = None
         self._max_force_N = 0.0
         self._task_reset(options or {})
-        # the rig rests while the estimators tare the F/T sensor; the episode's clock starts after it
-        self._est = self._run_periods(self._hold_setpoints())
+        # the rig rests while the estimators tare the F/T sensor; the episode's clock starts after it. The tare
+        # lasts until the rig's clock reaches tare_s, so a frame followed by another one due by then is never seen
+        tare_end_s = self._estimator.tare_s
+        self._est = self._run_periods(self._hold_setpoints(), tare_end_s)
         while not self._estimator.tared:
-            self._est = self._run_periods(self._hold_setpoints())
+            self._est = self._run_periods(self._hold_setpoints(), tare_end_s)
         self._t0_s = self._sample.t_s
         self._t_s = 0.0
         self._prev_tissue_m = float(self._backend.counts_to_m(self._sample.encoder_counts)[TISSUE_AXIS])
@@ -243,7 +245,12 @@ class RigEnv(gym.Env):
     def _hold_setpoints(self) -> AxisSetpoints:
         return AxisSetpoints(DriveMode.CYCLIC_VELOCITY, 0.0, 0.0)
 
-    def _run_periods(self, setpoints: AxisSetpoints) -> RigEstimate:
+    def _run_periods(self, setpoints: AxisSetpoints, superseded_until_s: float = -math.inf) -> RigEstimate:
+        """Run one env step's backend periods and the estimators; take a camera frame if one falls due.
+
+        superseded_until_s: a due frame is not rendered when the next one falls due no later than this rig
+        time (s) and the caller is sure to keep stepping until then (the reset's tare): nothing observes it.
+        """
         b, est = self._backend, self._estimator
         assert b is not None and est is not None
         e = None
@@ -270,17 +277,18 @@ class RigEnv(gym.Env):
             if now >= self._next_frame_s:
                 self._next_frame_s += self._camera_period_s * (math.floor(
                     (now - self._next_frame_s) / self._camera_period_s) + 1)
-                t0 = clock()
-                full = self._camera_frame(self.rig.camera.resolution_px)  # the camera's own frame
-                if self.obs_mode is not ObsMode.STATE:
-                    self._frame = self._resize(full, self.image_size)
-                t1 = clock()
-                if self._vision is not None:
-                    # only what the observation holds (the vision models resize the frame as in training)
-                    probs, self._vision_pct = self._vision.probabilities_and_deformation(full)
-                    self._vision_probs = np.asarray(probs, dtype=float)
-                t_backend += t1 - t0
-                t_est += clock() - t1
+                if self._next_frame_s > superseded_until_s:
+                    t0 = clock()
+                    full = self._camera_frame(self.rig.camera.resolution_px)  # the camera's own frame
+                    if self.obs_mode is not ObsMode.STATE:
+                        self._frame = self._resize(full, self.image_size)
+                    t1 = clock()
+                    if self._vision is not None:
+                        # only what the observation holds (the vision models resize the frame as in training)
+                        probs, self._vision_pct = self._vision.probabilities_and_deformation(full)
+                        self._vision_probs = np.asarray(probs, dtype=float)
+                    t_backend += t1 - t0
+                    t_est += clock() - t1
         self.timing["backend_s"] += t_backend
         self.timing["estimators_s"] += t_est
         assert e is not None
