@@ -278,21 +278,28 @@ class RigEnv(gym.Env):
                 self._next_frame_s += self._camera_period_s * (math.floor(
                     (now - self._next_frame_s) / self._camera_period_s) + 1)
                 if self._next_frame_s > superseded_until_s:
-                    t0 = clock()
-                    full = self._camera_frame(self.rig.camera.resolution_px)  # the camera's own frame
-                    if self.obs_mode is not ObsMode.STATE:
-                        self._frame = self._resize(full, self.image_size)
-                    t1 = clock()
-                    if self._vision is not None:
-                        # only what the observation holds (the vision models resize the frame as in training)
-                        probs, self._vision_pct = self._vision.probabilities_and_deformation(full)
-                        self._vision_probs = np.asarray(probs, dtype=float)
-                    t_backend += t1 - t0
-                    t_est += clock() - t1
+                    t_render, t_vision = self._take_camera_frame()
+                    t_backend += t_render
+                    t_est += t_vision
         self.timing["backend_s"] += t_backend
         self.timing["estimators_s"] += t_est
         assert e is not None
         return e
+
+    def _take_camera_frame(self) -> tuple[float, float]:
+        """Render the camera's frame, keep what the observation holds; returns the seconds spent rendering (with
+        the resize) and in the vision models."""
+        clock = time.perf_counter
+        t0 = clock()
+        full = self._camera_frame(self.rig.camera.resolution_px)  # the camera's own frame
+        if self.obs_mode is not ObsMode.STATE:
+            self._frame = self._resize(full, self.image_size)
+        t1 = clock()
+        if self._vision is not None:
+            # only what the observation holds (the vision models resize the frame as in training)
+            probs, self._vision_pct = self._vision.probabilities_and_deformation(full)
+            self._vision_probs = np.asarray(probs, dtype=float)
+        return t1 - t0, clock() - t1
 
     def _camera_frame(self, size: int) -> np.ndarray:
         return self._resize(self.backend.render(), size)
