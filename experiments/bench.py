@@ -10,7 +10,9 @@ Keys of summary.json:
   kf_update_us          one Kalman fusion update of the force (estimators.ForceFusion.step)
   estimator_update_us   one full estimator update per sample (current model, F/T, fusion, stiffness)
   cnn_inference_ms      one frame through the default vision models (classifier + regressor), one thread
-  teleop_realtime_factor  simulated / wall seconds of the delayed teleoperation loop on the rig at 1 kHz
+  teleop_realtime_factor  simulated / wall seconds of the delayed teleoperation loop on the rig at 1 kHz,
+                        the contact force fed back (as experiments.delay_sweep runs it by default)
+  teleop_fused_realtime_factor  the same with the fused force estimate fed back (every estimator runs)
   can_cycles_per_s      lock-step CAN cycles per second with the two emulated drives
   env_steps_per_s       Probe-v0 steps per second in state mode (gymnasium.utils.performance.benchmark_step)
   env_image_steps_per_s the same in state+image mode
@@ -203,15 +205,20 @@ BENCHMARKS.append(bench_can)
 
 def bench_teleop(quick: bool) -> dict[str, float]:
     """Simulated seconds per wall second of the delayed position-force loop on the rig at 1 kHz
-    (kf = 2, 100 ms round trip, ecoflex10, contact force fed back), the slave's reset not counted; the median
-    of three 6 s runs after a warm-up run."""
+    (kf = 2, 100 ms round trip, ecoflex10), the slave's reset not counted; the median of three 6 s runs after a
+    warm-up run. ``teleop_realtime_factor``: the contact force fed back, as the delay study runs it (the slave
+    skips its force estimators); ``teleop_fused_realtime_factor``: the fused estimate fed back (every estimator
+    runs each period)."""
     from experiments.delay_sweep import simulate_point
 
-    task = {"tissue": "ecoflex10", "arch": "pf", "gain": 2.0, "delay_ms": 100, "duration_s": 2.0 if quick else 6.0,
-            "source": "truth", "seed": 0, "keep": False}
-    simulate_point(task)  # the first call builds and calibrates the rig (cached per process, not counted)
-    outs = [simulate_point(task) for _ in range(1 if quick else 3)]
-    return {"teleop_realtime_factor": statistics.median(o["sim_s"] / o["wall_s"] for o in outs)}
+    out = {}
+    for key, source in (("teleop_realtime_factor", "truth"), ("teleop_fused_realtime_factor", "fused")):
+        task = {"tissue": "ecoflex10", "arch": "pf", "gain": 2.0, "delay_ms": 100,
+                "duration_s": 2.0 if quick else 6.0, "source": source, "seed": 0, "keep": False}
+        simulate_point(task)  # the first call builds and calibrates the rig (cached per process, not counted)
+        outs = [simulate_point(task) for _ in range(1 if quick else 3)]
+        out[key] = statistics.median(o["sim_s"] / o["wall_s"] for o in outs)
+    return out
 
 
 BENCHMARKS.append(bench_teleop)

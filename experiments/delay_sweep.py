@@ -142,8 +142,8 @@ def split_delay(delay_ms: int) -> tuple[float, float]:
 _WORKER: dict[str, Any] = {}
 
 
-def _slave(tissue: str, truth: bool, seed: int):
-    key = (tissue, truth)
+def _slave(tissue: str, truth: bool, seed: int, estimate_forces: bool = True):
+    key = (tissue, truth, estimate_forces)
     if key not in _WORKER:
         from haptic_env.backends import make_backend
         from haptic_env.envs.base import estimator_calibration
@@ -151,7 +151,8 @@ def _slave(tissue: str, truth: bool, seed: int):
         from haptic_env.teleop_slave import RigSlave
 
         rig = RigParams().with_phantom(tissue)
-        _WORKER[key] = RigSlave(make_backend("sim", rig), estimator_calibration(rig), with_truth=truth, seed=seed)
+        _WORKER[key] = RigSlave(make_backend("sim", rig), estimator_calibration(rig), with_truth=truth, seed=seed,
+                                estimate_forces=estimate_forces)
     return _WORKER[key]
 
 
@@ -161,7 +162,8 @@ def simulate_point(task: dict[str, Any]) -> dict[str, Any]:
 
     source = ForceSource.GROUND_TRUTH if task["source"] == "truth" else ForceSource.FUSED
     truth = task["keep"] or source is ForceSource.GROUND_TRUTH
-    slave = _slave(task["tissue"], truth, task["seed"])
+    # with the ground truth fed back the slave's force estimates are never used: the slave skips them
+    slave = _slave(task["tissue"], truth, task["seed"], estimate_forces=source is not ForceSource.GROUND_TRUTH)
     master, operator = master_and_operator()
     fwd, bwd = split_delay(task["delay_ms"])
     loop = TeleopLoop(arch_params(task["arch"], task["gain"]), slave, master, operator, ChannelParams(fwd),

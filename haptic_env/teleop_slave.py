@@ -22,7 +22,10 @@ Speed: the per-step path avoids what the loop does not need: ground truth is rea
 for (``with_truth``; about 35 % of a backend step), and the estimator's online stiffness fit (a
 recursive least squares per step) is skipped: the slave runs the estimator's differentiator, current
 model, F/T processor and Kalman fusion itself, exactly as ``RigEstimator.update`` does, so the fused
-force is the same number (``full_estimator=True`` runs ``RigEstimator.update`` instead).
+force is the same number (``full_estimator=True`` runs ``RigEstimator.update`` instead). A loop that feeds back
+the ground truth needs no estimate: ``estimate_forces=False`` skips the current model, the F/T processing and
+the fusion (about a fifth of a period) and reports only the true force; the velocity still comes from the
+estimator's differentiator, so the loop runs the same trajectory.
 
 The linear model of the rig's slave for ``controllers.stability`` is built from the same ``RigParams`` and
 the simulation's own parts: :func:`rig_sampled_slave` is the sampled model the 1 kHz loop sees (the tool
@@ -73,6 +76,8 @@ class RigSlave:
         with_truth: read the backend's ground truth each step (simulation only; costs time).
         seed: seed of the backend's noise at each ``reset`` (incremented per reset), or None.
         full_estimator: run the full ``RigEstimator.update`` (with its stiffness fit) every step.
+        estimate_forces: False to report only the ground-truth force (fused, F/T and current-based forces None);
+            needs ``with_truth``.
         approach_speed_m_s: speed of the move to the start position in ``reset`` (m/s).
     """
 
@@ -84,6 +89,7 @@ class RigSlave:
         with_truth: bool = True,
         seed: int | None = 0,
         full_estimator: bool = False,
+        estimate_forces: bool = True,
         approach_speed_m_s: float = 0.01,
     ) -> None:
         if not isinstance(backend, Backend):
@@ -102,16 +108,24 @@ class RigSlave:
         self.seed = seed
         self._resets = 0
         self.full_estimator = bool(full_estimator)
+        self.estimate_forces = bool(estimate_forces)
+        if not (self.estimate_forces or self.with_truth):
+            raise ValueError("RigSlave: estimate_forces=False needs with_truth=True, else the slave reports no force")
+        if self.full_estimator and not self.estimate_forces:
+            raise ValueError("RigSlave: full_estimator=True runs the estimators; it contradicts estimate_forces=False")
         self.approach_speed_m_s = float(approach_speed_m_s)
         self.estimator = RigEstimator(self.rig, calibration)
         ax = self.rig.tool_axis
         self.lower_m, self.upper_m = ax.lower_limit_m, ax.upper_limit_m
         self._m_per_inc = ax.m_per_increment
         self._dt = float(backend.control_period_s)
-        self.reading = SlaveReading(position_m=[0.0], velocity_m_s=[0.0], force_fused_N=[0.0],
-                                    force_ft_N=None, force_current_N=[0.0], force_true_N=None)
         self._ft_list = [0.0]
         self._true_list = [0.0]
+        if self.estimate_forces:
+            self.reading = SlaveReading(position_m=[0.0], velocity_m_s=[0.0], force_fused_N=[0.0],
+                                        force_ft_N=None, force_current_N=[0.0], force_true_N=None)
+        else:  # only the ground truth: the reading's force lists never change
+            self.reading = SlaveReading(position_m=[0.0], velocity_m_s=[0.0], force_true_N=self._true_list)
         self.clipped_steps = 0
         self.last_sample = None
         self.last_estimate_std_N = math.nan
@@ -189,6 +203,13 @@ class RigSlave:
         self.last_sample = sample
         r = self.reading
         est = self.estimator
+        if not self.estimate_forces:
+            pos = float(sample.encoder_counts[TOOL_AXIS]) * self._m_per_inc
+            vel, _ = est.differentiator.step(pos)
+            r.position_m[0] = pos - self.offset_m
+            r.velocity_m_s[0] = vel
+            self._true_list[0] = sample.truth.contact_force_N
+            return r
         if self.full_estimator:
             e = est.update(sample)
             pos, vel, fc, ff, fused, std = (e.position_m, e.velocity_m_s, e.current_force_N, e.ft_force_N,

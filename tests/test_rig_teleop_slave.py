@@ -86,6 +86,27 @@ def test_fused_force_matches_truth_within_std(slave):
     assert np.mean(np.abs(err) <= 3 * std) > 0.95
 
 
+def test_slave_without_estimators_runs_the_same_loop_on_the_ground_truth(slave):
+    """Fed back the ground truth, a slave that skips its force estimators (estimate_forces=False) gives the
+    record of one that runs them, bit for bit, and reports no estimated force."""
+    lean = RigSlave(make_backend("sim", RIG), estimator_calibration(RIG), with_truth=True, seed=1,
+                    estimate_forces=False)
+    op = Operator(HandImpedance(), (ProbeAndHold(RIG.contact_travel_m + 0.0055, 0.011, 0.2, 0.5),))
+    recs = []
+    for s in (slave, lean):
+        s._resets = 0  # the same noise seed at reset
+        recs.append(TeleopLoop(PositionForceParams(2.0), s, MasterDeviceParams.touch("depth"), op, ChannelParams(0.02),
+                               ChannelParams(0.02), 1e-3, ForceSource.GROUND_TRUTH).run(1.0))
+    full, fast = recs
+    assert np.max(full.f_true_N) > 0.1  # in contact
+    for name in ("x_m_m", "f_master_N", "x_c_m", "x_s_m", "v_s_m_s", "f_fed_N", "f_true_N", "environment_work_J"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(full, name), err_msg=name)
+    r = lean.step([0.015])
+    assert r.force_fused_N is None and r.force_ft_N is None and r.force_current_N is None
+    with pytest.raises(ValueError, match="estimate_forces=False needs with_truth"):
+        RigSlave(make_backend("sim", RIG), estimator_calibration(RIG), with_truth=False, estimate_forces=False)
+
+
 def test_linear_model_from_rig_params():
     lin = rig_linearisation(RIG)
     # reflected mass: carriage + rotor inertia through the gear (the paper's rig: about 0.88 kg)

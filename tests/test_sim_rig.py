@@ -7,7 +7,7 @@ import pytest
 from haptic_env import AxisSetpoints, DriveMode, InclusionParams, RigParams
 from haptic_env.params import ECOFLEX10, ECOFLEX30
 from haptic_env.sim.backend import SimBackend
-from haptic_env.sim.drive import FAULT_SOFTWARE_LIMIT
+from haptic_env.sim.drive import FAULT_FOLLOWING_ERROR, FAULT_SOFTWARE_LIMIT
 
 PHANTOMS = {
     "ecoflex10": ECOFLEX10,
@@ -101,6 +101,30 @@ def test_velocity_mode_stops_at_the_software_limit():
     assert abs(s.truth.axis_velocity_m_s[0]) < 1e-3
 
 
+def test_following_error_fault_stops_the_axis_where_it_is():
+    """A CSP set-point 20 mm ahead in one period trips the following error (0x8611). The quick stop ramps from
+    the axis's measured angle and speed, not from the reference that ran away. So the axis comes to rest within
+    the quick-stop distance v^2 / 2a (plus servo lag) of where it was and stays inside its travel limits."""
+    rig = RigParams()
+    b = SimBackend(rig)
+    b.reset()
+    for k in range(1, 801):  # move to 10 mm along a CSP ramp (12.5 mm per s)
+        b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, min(0.01, k * 1.25e-5), 0.0))
+        s = b.read()
+    x_trip, v_trip = s.truth.axis_position_m[0], s.truth.axis_velocity_m_s[0]
+    b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, 0.03, 0.0))
+    positions = []
+    for _ in range(300):
+        s = b.read()
+        positions.append(s.truth.axis_position_m[0])
+    assert s.status["fault"][0] == FAULT_FOLLOWING_ERROR
+    a = rig.drive.quick_stop_deceleration_rad_s2 * rig.tool_axis.m_per_motor_rad
+    reach = max(abs(v_trip), 1e-3) ** 2 / (2 * a) + 2e-4
+    assert max(positions) < x_trip + reach and min(positions) > x_trip - reach
+    assert abs(s.truth.axis_velocity_m_s[0]) < 1e-3
+    assert rig.tool_axis.lower_limit_m <= s.status["position_ref_m"][0] <= rig.tool_axis.upper_limit_m
+
+
 def test_ft_sensor_rate_noise_and_saturation():
     rig = RigParams()
     b = SimBackend(rig)
@@ -173,7 +197,7 @@ def _composed_servo(drive, counts, speed):
     following = abs(drive.cascade.position_error)
     drive.max_following_error_rad = max(drive.max_following_error_rad, following)
     if following > drive.params.following_error_window_inc * drive.rad_per_inc and drive.quick_stop_from is None:
-        drive.quick_stop(0x8611)
+        drive.quick_stop(0x8611, (angle, v_est))
     return drive.motor.torque_constant_Nm_A * drive.current_loop.update(i_ref, speed)
 
 

@@ -7,7 +7,9 @@ Modes follow CiA 402: profile position (trapezoidal profile, 200 rpm and 20,000 
 cyclic synchronous position (a set-point per control period, linearly interpolated, with velocity
 feed-forward from successive set-points) and cyclic synchronous velocity.
 Faults the drive detects itself: following error beyond the window (0x8611) and the software position
-limit (0x8A82); both trigger a quick stop (a deceleration ramp at the quick-stop deceleration).
+limit (0x8A82); both trigger a quick stop (a deceleration ramp at the quick-stop deceleration) that starts
+from the angle and velocity the drive measures, as the EPOS4 emulator's fault reaction ramps from the
+measured velocity (`haptic_env.hardware.epos4_emulator`).
 """
 
 from __future__ import annotations
@@ -100,12 +102,20 @@ class AxisDrive:
         self.mode = DriveMode.CYCLIC_VELOCITY
         self.velocity_target = velocity_m_s * self.rad_per_m
 
-    def quick_stop(self, fault: int | None = None) -> None:
-        """Decelerate to rest at the quick-stop deceleration and hold; `fault` is latched if given."""
+    def quick_stop(self, fault: int | None = None, measured: tuple[float, float] | None = None) -> None:
+        """Decelerate to rest at the quick-stop deceleration and hold; `fault` is latched if given.
+
+        The ramp starts from the reference (a commanded stop: a tracking axis is where its reference is) or,
+        for a fault the servo detected, from `measured` = (angle rad, velocity rad/s) as the drive measures
+        them: after a following error the reference is what ran away, and ramping from it would drive
+        the axis on at the current limit."""
         if fault is not None and self.fault is None:
             self.fault = fault
         if self.quick_stop_from is None:
-            self.quick_stop_from = (self.time, self.position_ref_rad, self.velocity_ref_rad_s)
+            if measured is None:
+                self.quick_stop_from = (self.time, self.position_ref_rad, self.velocity_ref_rad_s)
+            else:
+                self.quick_stop_from = (self.time, measured[0], measured[1])
 
     def clear_fault(self) -> None:
         self.fault = None
@@ -166,7 +176,7 @@ class AxisDrive:
             if (angle <= self.lower_rad and self.velocity_target < 0) or \
                     (angle >= self.upper_rad and self.velocity_target > 0):
                 self.position_ref_rad, self.velocity_ref_rad_s = angle, velocity_est
-                self.quick_stop(FAULT_SOFTWARE_LIMIT)
+                self.quick_stop(FAULT_SOFTWARE_LIMIT, (angle, velocity_est))
                 pos_ref, vel_ref, acc_ref = self._reference()
             else:
                 self.position_ref_rad, self.velocity_ref_rad_s = angle, self.velocity_target
@@ -180,7 +190,7 @@ class AxisDrive:
         if following > self.max_following_error_rad:
             self.max_following_error_rad = following
         if following > self.params.following_error_window_inc * self.rad_per_inc and self.quick_stop_from is None:
-            self.quick_stop(FAULT_FOLLOWING_ERROR)
+            self.quick_stop(FAULT_FOLLOWING_ERROR, (angle, velocity_est))
         return self.torque_constant * self.current_loop.update(current_ref, speed_rad_s_true)
 
     # ----------------------------------------------------------------- read-outs
