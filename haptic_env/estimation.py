@@ -184,6 +184,10 @@ class RigEstimate:
         return self.fused.std_N
 
 
+#: how long (s) past `RigEstimator.tare_s` the tare waits for a first fresh F/T reading before it gives up
+TARE_TIMEOUT_S = 1.0
+
+
 class RigEstimator:
     """Online estimation on the tool axis, one `Sample` at a time.
 
@@ -235,6 +239,11 @@ class RigEstimator:
             bias = estimate_bias(np.array(self._tare_readings))
             self.ft = FTProcessor(self.calibration.ft_calibration.with_bias(bias), FT_DIRECTION)
             self.tared = True
+        elif sample.t_s >= self.tare_s + TARE_TIMEOUT_S:
+            # callers rest the rig until the tare is done: a silent sensor would hold them there for ever
+            raise RuntimeError(
+                f"RigEstimator: no fresh F/T reading in the first {sample.t_s:.3f} s after reset (the tare needs at "
+                f"least one by {self.tare_s} s): the F/T sensor is silent; check its connection and power")
 
     def update(self, sample: Sample, ft_available: bool = True) -> RigEstimate:
         """Estimate from one sample; `ft_available=False` drops its F/T reading (dropout studies)."""

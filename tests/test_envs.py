@@ -118,6 +118,30 @@ def test_force_limit_ends_the_episode():
     assert term and info["violation"] and info["force_N"] > 0.5
 
 
+def test_a_drive_fault_ends_the_episode_and_is_not_cleared_by_a_travel_limit():
+    """Only the travel-limit fault (0x8A82) is cleared by the env. A fault of the drive's own (0x8611, latched
+    here as the servo latches it) ends the episode and stays latched, even when the other axis hits its limit
+    in the same step; the faulted axis does not move again."""
+    from haptic_env.sim.drive import FAULT_FOLLOWING_ERROR, FAULT_SOFTWARE_LIMIT
+
+    env = make("haptic_env/Palpate-v0", vision_model=None).unwrapped
+    env.reset(seed=0, options={"inclusion_mm": None})
+    for _ in range(80):  # the tissue axis to its +7 mm travel limit (that fault is cleared every period)
+        _, _, term, _, info = env.step(np.array([0.0, 1.0, 0, 0], np.float32))
+        assert not term and not info["drive_fault"]
+    assert env.latest_sample.truth.axis_position_m[1] > 6.9e-3  # at the limit
+    tool = env.backend.drives[0]
+    x_tool = env.latest_sample.truth.axis_position_m[0]
+    tool.quick_stop(FAULT_FOLLOWING_ERROR, (tool.position_ref_rad, 0.0))
+    _, _, term, _, info = env.step(np.array([1.0, 1.0, 0, 0], np.float32))
+    assert term and info["drive_fault"] and info["drive_faults"][0] == FAULT_FOLLOWING_ERROR
+    assert info["drive_faults"][1] in (None, FAULT_SOFTWARE_LIMIT)
+    assert tool.fault == FAULT_FOLLOWING_ERROR
+    assert abs(env.latest_sample.truth.axis_position_m[0] - x_tool) < 1e-4
+    env.reset(seed=1, options={"inclusion_mm": None})  # a new episode starts with the drives reset
+    assert tool.fault is None
+
+
 class _Recorder(gym.Env):
     """A tiny env that records which action it got; its observation is the step counter."""
 

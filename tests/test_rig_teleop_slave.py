@@ -107,6 +107,26 @@ def test_slave_without_estimators_runs_the_same_loop_on_the_ground_truth(slave):
         RigSlave(make_backend("sim", RIG), estimator_calibration(RIG), with_truth=False, estimate_forces=False)
 
 
+def test_reset_gives_up_on_a_silent_ft_sensor():
+    """The tare waits for fresh F/T readings; a sensor that delivers none stops the reset with an error naming
+    it (the rig resting at home) instead of holding it there for ever."""
+    import dataclasses
+
+    from haptic_env.estimation import TARE_TIMEOUT_S
+    from haptic_env.sim.backend import SimBackend
+
+    class SilentFT(SimBackend):
+        def read(self, with_image=False, with_truth=True):
+            return dataclasses.replace(super().read(with_image, with_truth), wrench_fresh=False)
+
+    backend = SilentFT(RIG)
+    rig_slave = RigSlave(backend, estimator_calibration(RIG), seed=1)
+    with pytest.raises(RuntimeError, match="F/T sensor is silent"):
+        rig_slave.reset([0.005])
+    assert backend.last_sample.t_s == pytest.approx(rig_slave.estimator.tare_s + TARE_TIMEOUT_S, abs=2e-3)
+    assert abs(backend.ground_truth().axis_position_m[0]) < 1e-4  # still at home
+
+
 def test_linear_model_from_rig_params():
     lin = rig_linearisation(RIG)
     # reflected mass: carriage + rotor inertia through the gear (the paper's rig: about 0.88 kg)

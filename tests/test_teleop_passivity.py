@@ -1,5 +1,7 @@
 """Wave variables and time-domain passivity control: energy balances against independent sums."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -64,6 +66,18 @@ def test_wave_channel_stays_passive_with_jitter_and_loss():
     assert label_stability(rec, settle_s=0.5).stable
 
 
+def test_wave_channel_stays_passive_when_the_device_saturates():
+    """A force-limited device applies less than the wave port asks; the wave sent on carries the applied force,
+    so the teleoperator still puts out no energy (the record's independent sum of port works)."""
+    slave = IdealSlave(IdealSlaveParams(tissue_stiffness_N_per_m=1000.0, contact_position_m=0.005), DT)
+    motion = ProbeAndHold(target_m=0.03, start_time_s=0.05, approach_time_s=0.15)
+    op = Operator(HandImpedance(0.2, 4.0, 400.0), (motion,))
+    rec = TeleopLoop(WaveVariableParams(10.0), slave, MasterDeviceParams(0.045, 0.5, max_force_N=1.0), op,
+                     ChannelParams(delay_s=0.05), ChannelParams(delay_s=0.05), dt_s=DT).run(4.0)
+    assert np.mean(np.abs(rec.f_master_N) >= 1.0 - 1e-12) > 0.02  # saturated for a while
+    assert np.max(rec.network_energy_J) <= 1e-9
+
+
 @pytest.mark.parametrize("n", [0, 10, 30])
 def test_wave_felt_stiffness_at_low_frequency(n):
     b = 10.0
@@ -78,15 +92,15 @@ def test_wave_felt_stiffness_at_low_frequency(n):
 
 
 def test_explicit_wave_ports_go_unstable_where_trapezoidal_ports_do_not():
-    # free space, no delay: a sampled mass read at the start of the step is active at high frequency
+    # free space, no delay: a sampled mass read at the start of the step is active at high frequency (the
+    # Touch's mass without its force limit: a saturating device applies, and sends on, less than the port asks)
     slave_params = IdealSlaveParams(tissue_stiffness_N_per_m=0.0)
+    device = dataclasses.replace(MasterDeviceParams.touch(), max_force_N=np.inf)
     results = {}
     for integration in PortIntegration:
         slave = IdealSlave(slave_params, DT)
         op = Operator(HAND, (ProbeAndHold(target_m=0.01, start_time_s=0.1, approach_time_s=0.5),))
-        loop = TeleopLoop(
-            WaveVariableParams(10.0, integration=integration), slave, MasterDeviceParams.touch(), op, dt_s=DT
-        )
+        loop = TeleopLoop(WaveVariableParams(10.0, integration=integration), slave, device, op, dt_s=DT)
         rec = loop.run(2.0)
         results[integration] = label_stability(
             rec, limit_cycle_amplitude_m=1e-3, signal="slave_position"
@@ -102,13 +116,31 @@ def test_wave_variables_stable_where_force_reflection_is_not():
 
 
 def _observer_checks(rec):
+    """The observers and the bounds of their one-step prediction errors, from the record."""
     d = rec.diagnostics[0]
     w_m, w_s = d["observer_master_J"], d["observer_slave_J"]
     f, x = rec.f_true_N[:, 0], rec.x_s_m[:, 0]
     # one-step prediction error of the slave controller (its force changes during the step):
     step_err = 0.5 * np.abs(np.diff(f)) * np.abs(np.diff(x))
     bound = np.concatenate([[0.0], np.maximum.accumulate(step_err)])
-    return w_m, w_s, bound
+    # the master controller predicts the handle's step as a free mass under its force and the hand's; the
+    # device's damping and the hand force's change over the step are the error (summed: while the observer is
+    # below zero the controller allows no predicted output, and each step's error can add to the dip)
+    m = DEV.mass_kg + HAND.mass_kg
+    f_m, v_m, f_h = rec.f_master_N[:-1, 0], rec.v_m_m_s[:-1, 0], rec.f_hand_N[:-1, 0]
+    predicted = v_m * DT + (f_m + f_h) * DT**2 / (2 * m)
+    bound_m = np.concatenate([[0.0], np.cumsum(np.abs(f_m) * np.abs(np.diff(rec.x_m_m[:, 0]) - predicted))])
+    return w_m, w_s, bound, bound_m
+
+
+def _check_passive(rec, bound, bound_m):
+    """The master observer books the actuator's actual work (force held over the step x the handle's
+    displacement, as the loop sums it), and the whole teleoperator puts out no more energy than its
+    controllers' prediction errors: the network energy of the record, an independent sum."""
+    d = rec.diagnostics[0]
+    booked = d["energy_out_master_J"] - d["energy_in_master_J"]  # up to the start of each step
+    np.testing.assert_allclose(booked[1:], rec.master_work_J[:-1, 0], rtol=1e-9, atol=1e-15)
+    assert np.all(rec.network_energy_J[:-1, 0] <= bound_m[1:] + bound[1:] + 1e-12)  # row k: slave reading k + 1
 
 
 @pytest.mark.parametrize("n", [10, 20])
@@ -116,22 +148,24 @@ def test_passivity_observers_stay_above_their_bound_with_the_controller_on(n):
     t_star = delay_margin(linear_model(PositionForceParams(1.0), DEV, HAND, KE)).critical_delay_s
     assert 2 * n * DT > t_star  # the underlying force reflection is unstable at this delay
     rec = run(TimeDomainPassivityParams(), n, n, duration=6.0)
-    w_m, w_s, bound = _observer_checks(rec)
-    assert np.all(w_m >= -1e-12)
+    w_m, w_s, bound, bound_m = _observer_checks(rec)
+    assert np.all(w_m >= -bound_m - 1e-12) and bound_m[-1] < 1e-6
     assert np.all(w_s >= -bound - 1e-12)
+    _check_passive(rec, bound, bound_m)
     assert label_stability(rec, settle_s=0.5).stable
     # observers only: the same run goes negative far beyond the bound and oscillates
     off = run(TimeDomainPassivityParams(enabled=False), n, n, duration=6.0)
-    w_m_off, w_s_off, bound_off = _observer_checks(off)
-    assert np.min(w_m_off) < -1e-3 and np.min(w_s_off + bound_off) < -1e-3
+    w_m_off, w_s_off, bound_off, bound_m_off = _observer_checks(off)
+    assert np.min(w_m_off + bound_m_off) < -1e-3 and np.min(w_s_off + bound_off) < -1e-3
     assert not label_stability(off, settle_s=0.5).stable
 
 
 def test_passivity_control_with_jitter_and_loss():
     rec = run(TimeDomainPassivityParams(), 15, 15, duration=4.0, jitter=8, loss=0.1, seed=5)
-    w_m, w_s, bound = _observer_checks(rec)
-    assert np.all(w_m >= -1e-12)
+    w_m, w_s, bound, bound_m = _observer_checks(rec)
+    assert np.all(w_m >= -bound_m - 1e-12) and bound_m[-1] < 1e-6
     assert np.all(w_s >= -bound - 1e-12)
+    _check_passive(rec, bound, bound_m)
     assert label_stability(rec, settle_s=0.5).stable
 
 

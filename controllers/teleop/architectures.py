@@ -186,9 +186,11 @@ class TimeDomainPassivityParams:
     commanded velocity by beta f so that the predicted output energy of the coming step fits in W_s
     (so position drift is given back as soon as energy allows). The slave port is observed with the
     measured slave displacement and force (trapezoidal in force), so the slave's position loop is
-    inside the observed network. Without caps and force saturation W_m >= 0 holds exactly at every
-    step; W_s can dip below zero by the one-step prediction error, at most |F(k+1) - F(k)| |dx| / 2,
-    and the slave then stops pushing until the master's energy arrives.
+    inside the observed network; the master port with the force held over each step and the handle's
+    measured displacement (exact under the zero-order hold). Both controllers act on a prediction of the
+    coming step (the master's with -F v dt), so each observer can dip below zero by its one-step
+    prediction error (master: |F| |dx - v dt|; slave: at most |F(k+1) - F(k)| |dx| / 2), and the
+    controllers then stop the output until energy arrives; the errors do not accumulate.
 
     Attributes:
         force_gain: kf of the underlying position-force law.
@@ -418,9 +420,14 @@ class WaveVariables(Architecture):
             v0 = v_m
         f_port = (b * v0 - self._r * w) / (1.0 + b * mu)  # force resisting the handle's motion
         v_mid = v0 - mu * f_port
+        f_act = self._clip(-f_port)
+        if f_act != -f_port:
+            # the device saturates: the wave carries the force it applies and the velocity that force
+            # implies at the port (f = b v - r w), never energy the handle did not put in
+            f_port = -f_act
+            v_mid = (f_port + self._r * w) / b
         u = self._r * v_mid - w
         out[o] = u
-        f_act = self._clip(-f_port)
         self._v_prev = v_m
         self._f_prev = f_act
         log = self._log
@@ -481,12 +488,16 @@ class TimeDomainPassivity(Architecture):
         self._e_in_m_recv = 0.0
         self._x_md = 0.0
         self._f_prev = 0.0
+        self._xm_prev = 0.0
+        self._fs_prev = 0.0
         self._xs_prev = 0.0
 
     def reset(self, x_m0, x_s0, max_force_N=math.inf, moving_mass_kg=1.0):
         super().reset(x_m0, x_s0, max_force_N, moving_mass_kg)
         self._zero()
+        self._mass = require_positive("TimeDomainPassivity.reset", "moving_mass_kg", moving_mass_kg)
         self._x_md = x_m0
+        self._xm_prev = x_m0
         self._x_c = x_s0
         self._xs_prev = x_s0
         for v in self._log.values():
@@ -494,6 +505,15 @@ class TimeDomainPassivity(Architecture):
 
     def master(self, x_m, v_m, f_hand, back, j, out, o):
         dt = self.dt_s
+        # Observed energy of the step that just ended at the master port: the force held over it times the
+        # handle's measured displacement (exact under the zero-order hold; -f v dt would miss the f a dt^2 / 2
+        # of the step's acceleration, which on a light handle is most of the output).
+        e_step = -self._f_prev * (x_m - self._xm_prev)
+        self._xm_prev = x_m
+        if e_step >= 0.0:
+            self.e_in_m += e_step
+        else:
+            self.e_out_m -= e_step
         f = 0.0
         if back is not None:
             self._e_in_s_recv = back[j + 1]  # monotone: an old value is a safe lower bound
@@ -501,21 +521,29 @@ class TimeDomainPassivity(Architecture):
             if fs == fs:
                 f = self._clip(-self.kf * fs)
         alpha = 0.0
-        p_in = -f * v_m  # power flowing from the operator side into the network
-        if self.enabled and p_in < 0.0:
-            w = self._e_in_s_recv - self.e_out_m + p_in * dt
-            if w < 0.0:
-                # damping that cuts this step's output to what the observed energy allows (never
-                # beyond cancelling it: absorbed energy counts as input, it cannot repay output)
-                alpha = min(-w, -p_in * dt) / (dt * v_m * v_m)
-                if alpha > self.alpha_max:
-                    alpha = self.alpha_max
-                f = self._clip(f - alpha * v_m)
-        p_in = -f * v_m
-        if p_in >= 0.0:
-            self.e_in_m += p_in * dt
-        else:
-            self.e_out_m -= p_in * dt
+        if self.enabled:
+            # The coming step's output at the master port, predicted for the handle's moving mass m under the
+            # held force g and the hand's force f_h (the handle's force sensor, which the 4-channel law uses
+            # too): g dx with dx = v dt + (g + f_h) dt^2 / (2 m) (the device's damping left out). A force on a
+            # handle at rest does work on it, which -g v dt would count as none. The output may use what the
+            # observer holds, max(W_m, 0): absorbed energy counts as input (sent to the slave side), it
+            # cannot repay output.
+            budget = self._e_in_s_recv - self.e_out_m
+            if budget < 0.0:
+                budget = 0.0
+            a = dt * dt / (2.0 * self._mass)
+            b = v_m * dt + a * f_hand
+            if f * (b + a * f) > budget:
+                # the forces whose predicted output fits lie between the roots of a g^2 + b g = budget (0 fits)
+                root = math.sqrt(b * b + 4.0 * a * budget)
+                g = min(max(f, (-b - root) / (2.0 * a)), (-b + root) / (2.0 * a))
+                if v_m != 0.0:
+                    alpha = (f - g) / v_m  # the damping that gives g (the classic controller's alpha)
+                    if alpha > self.alpha_max:
+                        alpha = self.alpha_max
+                        g = f - alpha * v_m
+                f = self._clip(g)
+        self._f_prev = f
         w = self._e_in_s_recv - self.e_out_m
         out[o] = x_m
         out[o + 1] = self.e_in_m
@@ -534,8 +562,8 @@ class TimeDomainPassivity(Architecture):
         f = f_s if f_s == f_s else 0.0
         # Observed energy of the step that just ended at the slave-environment port: measured force
         # (trapezoidal, exact for a linear spring) times the measured displacement.
-        e_step = 0.5 * (f + self._f_prev) * (x_s - self._xs_prev)
-        self._f_prev, self._xs_prev = f, x_s
+        e_step = 0.5 * (f + self._fs_prev) * (x_s - self._xs_prev)
+        self._fs_prev, self._xs_prev = f, x_s
         if e_step >= 0.0:
             self.e_out_s += e_step
         else:

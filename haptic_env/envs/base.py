@@ -25,7 +25,9 @@ Actions are normalised velocity set-points in [-1, 1] (x v_max) for the axes thr
 (cyclic synchronous velocity); a non-finite action raises ValueError.
 Safety: the fused force beyond `force_limit_N` ends the episode (terminated, `info["violation"]`);
 the drives' software travel limits stop a velocity move at the limit (quick stop, fault 0x8A82), and the
-env clears that fault at once so the next command can move the axis away from the limit.
+env clears that fault at once so the next command can move the axis away from the limit. Any other drive
+fault (a following error 0x8611, a lost drive) is never cleared: both axes hold for the rest of the step
+and the episode ends (terminated, `info["drive_fault"]` True, the codes in `info["drive_faults"]`).
 `info` carries the estimators' diagnostics and, where the backend knows it, the ground truth
 (`true_force_N`, `true_deformation_pct`).
 """
@@ -180,6 +182,7 @@ class RigEnv(gym.Env):
         self._vision_pct = 0.0
         self._frame: np.ndarray | None = None
         self._max_force_N = 0.0
+        self._drive_fault = False
         self._task_reset(options or {})
         # the rig rests while the estimators tare the F/T sensor; the episode's clock starts after it. The tare
         # lasts until the rig's clock reaches tare_s, so a frame followed by another one due by then is never seen
@@ -206,11 +209,12 @@ class RigEnv(gym.Env):
         self._max_force_N = max(self._max_force_N, force)
         violation = force > self.force_limit_N
         reward, terminated, task_info = self._reward(action, violation)
-        terminated = bool(terminated or violation)
+        terminated = bool(terminated or violation or self._drive_fault)
         truncated = bool(self._t_s >= self.max_episode_s - 1e-9) and not terminated
         info = self._info()
         info.update(task_info)
         info["violation"] = bool(violation)
+        info["drive_fault"] = self._drive_fault
         if self.render_mode == "human":
             self.render()
         return self._observation(), float(reward), terminated, truncated, info
@@ -261,7 +265,13 @@ class RigEnv(gym.Env):
             t0 = clock()
             b.command(setpoints)
             self._sample = b.read(with_truth=k == last)  # the ground truth is only reported at the step's end
-            if FAULT_SOFTWARE_LIMIT in self._sample.status.get("fault", ()):
+            faults = self._sample.status.get("fault", ())
+            if any(f is not None and f != FAULT_SOFTWARE_LIMIT for f in faults):
+                # a drive stopped on a fault of its own (a following error, a lost drive): nothing is cleared,
+                # both axes hold for the rest of the step and the episode ends (see `step`)
+                self._drive_fault = True
+                setpoints = self._hold_setpoints()
+            elif FAULT_SOFTWARE_LIMIT in faults:
                 # the drive stopped the axis at its travel limit; clear it so the next command can move away
                 b.clear_faults()
             t1 = clock()

@@ -27,8 +27,9 @@ Observation (``obs_mode="state"``): Box(4) float32 in [-1, 1], what the surgeon 
 Task: bring the master (hence, delayed, the knife) to a target position drawn per episode in
 [target_low_m, target_high_m] (default 14-18 mm, i.e. 1.5-5.5 mm into the phantom) and hold it.
 Reward per step: -|x_master - target| / 10 mm - 0.1 (|displayed force| / max_hand_force_N)^2.
-Episodes never terminate; they truncate at ``max_episode_s``. ``info`` carries the knife position, the
-true knife force (simulation), the fused force and the channel delay.
+Episodes truncate at ``max_episode_s``; they terminate only when a rig drive faults (a following error:
+the drive's quick stop holds the knife, the codes are in ``info["drive_faults"]``). ``info`` carries the knife
+position, the true knife force (simulation), the fused force and the channel delay.
 Seeding: ``reset(seed=...)`` seeds the target draw and the rig's noise.
 Version history: v0, first release.
 """
@@ -209,8 +210,10 @@ class TeleopEnv(gym.Env):
         self._t_s = self._k * self.dt_s
         err = abs(m.x - self.target_m)
         reward = -err / 0.010 - 0.1 * (self._displayed_N / self.max_hand_force_N) ** 2
-        truncated = self._t_s >= self.max_episode_s - 1e-9
-        return self._obs(), float(reward), False, bool(truncated), self._info()
+        sample = slave.last_sample
+        faulted = sample is not None and any(f is not None for f in sample.status.get("fault", ()))
+        truncated = self._t_s >= self.max_episode_s - 1e-9 and not faulted
+        return self._obs(), float(reward), faulted, bool(truncated), self._info()
 
     def _obs(self) -> np.ndarray:
         m = self._master
