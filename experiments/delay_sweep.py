@@ -203,7 +203,8 @@ def _errors(rec, hold: np.ndarray) -> tuple[float, float]:
     force RMSE (N): force felt by the operator (-actuator force) vs the true knife force at the same instant."""
     e_x = rec.x_s_m[hold, 0] - rec.x_m_m[hold, 0]
     e_f = -rec.f_master_N[hold, 0] - rec.f_true_N[hold, 0]
-    return float(np.sqrt(np.mean(e_x**2)) * 1e3), float(np.sqrt(np.nanmean(e_f**2)))
+    e_f = e_f[~np.isnan(e_f)]  # the true force is NaN in runs that do not read the ground truth
+    return float(np.sqrt(np.mean(e_x**2)) * 1e3), float(np.sqrt(np.mean(e_f**2))) if e_f.size else float("nan")
 
 
 def bisect_critical_delay(args: tuple[str, float, float, str, int]) -> dict[str, Any]:

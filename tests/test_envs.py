@@ -116,6 +116,10 @@ def test_force_limit_ends_the_episode():
         if term or trunc:
             break
     assert term and info["violation"] and info["force_N"] > 0.5
+    assert not info["is_success"]  # a violation is never a success
+    for bad in (float("nan"), 250.0, -1.0):
+        with pytest.raises(ValueError, match="target_pct"):
+            env.reset(seed=0, options={"target_pct": bad})
 
 
 def test_a_drive_fault_ends_the_episode_and_is_not_cleared_by_a_travel_limit():
@@ -192,6 +196,20 @@ def test_delay_wrapper_in_milliseconds_is_seeded_and_bounded():
     assert set(a[10:]) <= {1, 2, 3, 4}  # 10-40 ms at 10 ms steps, rounded up
     with pytest.raises(ValueError, match="action_delay"):
         StochasticDelay(_Recorder(), action_delay=(5, 1))
+
+
+def test_delay_wrapper_checks_actions_when_they_are_sent():
+    """A bad action raises at the step that sends it (not when it arrives, or never if overtaken); an action
+    outside the space is clipped before it is queued, so the history shows what the env will get."""
+    env = StochasticDelay(_Recorder(), action_delay=(2, 2), seed=0)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan], np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.array([1.0, 2.0], np.float32))
+    for _ in range(3):
+        obs, *_ = env.step(np.array([5e6], np.float32))
+    assert obs[-1] == 1e6 and env.unwrapped.got[-1] == 1e6
 
 
 def test_can_backend_gives_the_same_observations_as_sim():

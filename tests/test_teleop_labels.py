@@ -43,6 +43,10 @@ def test_label_floor_and_limit_cycle():
     assert label_stability(synthetic(0.0), limit_cycle_amplitude_m=5e-4).stable is False
     with pytest.raises(ValueError, match="window_s"):
         label_stability(synthetic(0.0), window_s=4.0)
+    with pytest.raises(ValueError, match="reference_m"):  # NaN would label any run stable
+        label_stability(synthetic(0.5), reference_m=float("nan"))
+    with pytest.raises(ValueError, match="limit_cycle_amplitude_m"):
+        label_stability(synthetic(0.0), limit_cycle_amplitude_m=float("nan"))
     with pytest.raises(ValueError, match="signal"):
         label_stability(synthetic(0.0), signal="force")
 

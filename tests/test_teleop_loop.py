@@ -190,7 +190,11 @@ def test_zero_force_when_the_force_source_is_missing():
         loop = TeleopLoop(
             PositionForceParams(1.0), slave, MasterDeviceParams.touch(), op, dt_s=dt, force_source=source
         )
-        rec = loop.run(1.0)
+        if expect_zero:  # a run without the selected force at all is most likely a wrong choice: it says so
+            with pytest.warns(RuntimeWarning, match="never reported the selected force source FUSED"):
+                rec = loop.run(1.0)
+        else:
+            rec = loop.run(1.0)
         assert bool(np.all(rec.f_master_N == 0.0)) is expect_zero
         assert bool(np.all(np.isnan(rec.f_fed_N))) is expect_zero
 

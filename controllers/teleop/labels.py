@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.teleop._validate import require_nonnegative, require_positive
+from controllers.teleop._validate import require_finite, require_nonnegative, require_positive
 from controllers.teleop.loop import TeleopRecord
 
 
@@ -88,6 +88,10 @@ def label_stability(
     require_nonnegative("label_stability", "settle_s", settle_s)
     require_positive("label_stability", "growth_threshold", growth_threshold)
     require_nonnegative("label_stability", "amplitude_floor_m", amplitude_floor_m)
+    if reference_m is not None:
+        require_finite("label_stability", "reference_m", reference_m)
+    if limit_cycle_amplitude_m is not None:
+        require_positive("label_stability", "limit_cycle_amplitude_m", limit_cycle_amplitude_m)
     if not (isinstance(min_half_cycles, int) and min_half_cycles >= 1):
         raise ValueError(f"label_stability: min_half_cycles must be a positive integer, got {min_half_cycles!r}")
     signals = {"master_position": record.x_m_m, "slave_position": record.x_s_m}

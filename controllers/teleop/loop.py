@@ -22,6 +22,7 @@ beyond Python floats. The records are kept in lists and turned into arrays at th
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -273,6 +274,13 @@ class TeleopLoop:
         def arr(values: list) -> np.ndarray:
             return np.asarray(values, dtype=float).reshape(n_steps, na)
 
+        f_fed = arr(L_ff)
+        if n_steps and np.all(np.isnan(f_fed)):
+            # legal (a missing force is zero force), but a whole run without one is most likely a wrong source
+            warnings.warn(f"TeleopLoop.run: the slave never reported the selected force source "
+                          f"{self.force_source.name} ({src}): the master was fed no force in the whole run",
+                          RuntimeWarning, stacklevel=2)
+
         stats = {
             name: {
                 "sent": ch.sent,
@@ -294,7 +302,7 @@ class TeleopLoop:
             x_c_m=arr(L_xc),
             x_s_m=arr(L_xs),
             v_s_m_s=arr(L_vs),
-            f_fed_N=arr(L_ff),
+            f_fed_N=f_fed,
             f_true_N=arr(L_ft),
             force_fresh=np.asarray(L_fresh, dtype=bool),
             master_work_J=arr(L_wm),

@@ -116,7 +116,16 @@ class StochasticDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self._compose(obs), info
 
     def step(self, action):
-        action = np.asarray(action, dtype=self.env.action_space.dtype)
+        space = self.env.action_space
+        action = np.asarray(action, dtype=space.dtype)
+        # checked when sent, as the env checks it: a bad action sent now would otherwise raise (or be overtaken
+        # and vanish) steps later, and the history would show values the env never accepts
+        if action.shape != space.shape:
+            raise ValueError(f"action must have shape {space.shape}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action!r}")
+        if isinstance(space, spaces.Box):
+            action = np.clip(action, space.low, space.high)
         t = self._t
         d_a = self._draw(self.action_delay)
         self._action_queue.append((t + d_a, t, action.copy(), d_a))

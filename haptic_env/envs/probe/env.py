@@ -45,6 +45,8 @@ class ProbeEnv(RigEnv):
 
     def _task_reset(self, options: dict[str, Any]) -> None:
         target = options.get("target_pct")
+        if target is not None and not (np.isscalar(target) and 0.0 <= float(target) <= 100.0):  # NaN fails too
+            raise ValueError(f"options['target_pct'] must be a deformation in [0, 100] %, got {target!r}")
         self.target_pct = float(target) if target is not None else float(
             self.np_random.uniform(self.target_low_pct, self.target_high_pct))
         self.held_s = 0.0
@@ -65,7 +67,7 @@ class ProbeEnv(RigEnv):
         err = abs(d - self.target_pct)
         within = err <= self.tolerance_pct
         self.held_s = self.held_s + self.control_period_s if within else 0.0
-        success = within and self.held_s >= self.hold_s - 1e-9
+        success = within and self.held_s >= self.hold_s - 1e-9 and not violation  # a force violation is a failure
         force = self._est.force_N
         rig = self.rig
         x = float(self.backend.counts_to_m(self._sample.encoder_counts)[0])
