@@ -42,9 +42,9 @@ of the run: a run is unstable if the master's late peak deviation from its late 
 limit cycle: the knife leaves the tissue and bounces), or exceeds 0.5 mm and has grown from the early
 window as an oscillation (at least 3 sign changes in the late window) or as an excursion still departing
 at the end, or is not finite; otherwise stable. Noise-driven jitter of stable runs is about 0.1-0.2 mm.
-A single late aperiodic excursion that turns back is not growth: TDPA on ecoflex30 at kf = 1 without
-delay steps back once by 0.9 mm at 4.3 s, when its observer lets the energy stored in the phantom out,
-and then settles (to 2 um by 6 s in a 20 s run; nothing recurs).
+A single late aperiodic excursion that turns back is not growth (TDPA with its earlier f v dt master observer
+stepped back once by 0.9 mm on ecoflex30 at kf = 1 without delay, then settled; with the master port booked by
+the handle's measured displacement, its largest late excursion on the default grid is 0.08 mm).
 
 Prediction at a grid point: stable iff kf < kf*(T), the sampled loop's critical gain at that channel
 delay. ``agreement_fraction`` counts the P-F grid points where prediction and label agree, excluding

@@ -90,8 +90,8 @@ def _record(x: np.ndarray, hold: float, dt: float = 1e-3) -> TeleopRecord:
 
 
 def test_one_late_aperiodic_excursion_is_not_envelope_growth():
-    # the TDPA case of the delay sweep (ecoflex30, kf = 1, 0 ms): a slow creep, then once the passivity
-    # observer lets the stored energy out, one 0.9 mm step back and a settling recovery; no oscillation
+    # the TDPA case of an earlier delay sweep (ecoflex30, kf = 1, 0 ms, f v dt master observer): a slow creep,
+    # then once the passivity observer lets the stored energy out, one 0.9 mm step back and a settling recovery
     dt, hold = 1e-3, 1.2
     t = np.arange(int(4.5 / dt)) * dt
     x = 0.0163 + 0.0005 * (1 - np.exp(-np.maximum(t - hold, 0) / 1.0))

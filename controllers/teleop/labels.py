@@ -19,11 +19,11 @@ Definition used throughout the project (document it with any result that uses it
   times (default 3, one and a half cycles) in the late window, counted with a hysteresis of a quarter
   of the late peak so that noise riding on a drift does not count. A late excursion with fewer sign
   changes is aperiodic: a one-off transient, e.g. time-domain passivity control releasing energy
-  stored in the viscoelastic phantom once its observer allows it (the master steps back by under
-  1 mm and settles; nothing recurs). It is compared by its peak only if it is still departing at the
-  end of the run (the late peak in the last 5 % of the window: a slow divergence, or an oscillation
-  slower than the window); otherwise the run is stable ("aperiodic transient"). An oscillation's
-  envelope is what "growth" measures; a single excursion has no envelope to grow.
+  stored in the viscoelastic phantom once its observer allows it (with an f v dt master observer the
+  master stepped back by under 1 mm and settled; nothing recurred). It is compared by its peak only if
+  it is still departing at the end of the run (the late peak in the last 5 % of the window: a slow
+  divergence, or an oscillation slower than the window); otherwise the run is stable ("aperiodic
+  transient"). An oscillation's envelope is what "growth" measures; a single excursion has none.
 * ``energy_injected_J`` = growth of the network energy (actuator work on the handle plus slave work
   on the environment) between t0 and the end: the energy the teleoperator (controllers + channel)
   generated after hold. It is reported, not used for the label: a delayed force-reflecting loop can
