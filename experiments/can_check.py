@@ -25,7 +25,7 @@ import time
 
 from tqdm import tqdm
 
-from experiments.common import base_parser, prepare_out, print_table, write_summary
+from experiments.common import base_parser, new_recording_dir, prepare_out, print_table, write_summary
 from haptic_env.backend import AxisSetpoints, DriveMode
 from haptic_env.hardware.backend import FAULTS, CanBackend, RigSafetyStop
 from haptic_env.hardware.bus_load import can_frame_bits
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> dict:
     out = prepare_out(args.out)
     rig = RigParams()
     summary: dict = {"quick": args.quick, "seed": args.seed}
-    backend = CanBackend(rig, record_dir=out / "recording_probe")
+    backend = CanBackend(rig, record_dir=new_recording_dir(out, "recording_probe"))
     try:
         summary.update(probing_cycle(backend, args.quick, args.seed))
         summary["bus_load_pct"] = backend.bus_load_pct("worst")
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> dict:
         backend.close()
     faults: dict[str, dict] = {}
     for fault in tqdm(FAULTS, desc="faults", unit="fault"):
-        backend = CanBackend(rig, record_dir=out / f"recording_{fault}")
+        backend = CanBackend(rig, record_dir=new_recording_dir(out, f"recording_{fault}"))
         try:
             faults[fault] = fault_run(backend, fault, args.seed)
         finally:

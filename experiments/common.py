@@ -30,6 +30,16 @@ def prepare_out(path: Path) -> Path:
     return path
 
 
+def new_recording_dir(out: Path, name: str) -> Path:
+    """`out / name` for a hardware recording, or `name-2`, `name-3`, ... when a rerun of the study finds the
+    earlier one there (a backend never overwrites a recording)."""
+    path, k = Path(out) / name, 1
+    while path.exists() and any(path.iterdir()):
+        k += 1
+        path = Path(out) / f"{name}-{k}"
+    return path
+
+
 class TimeSeriesWriter:
     """A CSV time series written as the run goes, flushed at least every `flush_s` seconds of wall
     time, so a killed run leaves every sample up to the kill readable. Columns are fixed at creation;

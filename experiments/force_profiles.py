@@ -28,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from estimators import ContactDetector
-from experiments.common import base_parser, prepare_out, print_table, write_summary
+from experiments.common import base_parser, new_recording_dir, prepare_out, print_table, write_summary
 from experiments.probe_run import ProbeRecord, current_to_force_N, run_probe
 from haptic_env.backends import make_backend
 from haptic_env.params import RigParams, phantom_preset
@@ -46,7 +46,7 @@ TARGET_TOLERANCE_M = 5e-5
 
 def backend_options(name: str, out: Path, phantom: str) -> dict:
     """Keyword arguments of the backend: hardware backends record their traffic next to the study's output."""
-    return {} if name == "sim" else {"record_dir": out / f"recording_{phantom}"}
+    return {} if name == "sim" else {"record_dir": new_recording_dir(out, f"recording_{phantom}")}
 
 
 def moving_mean(x: np.ndarray, n: int) -> np.ndarray:

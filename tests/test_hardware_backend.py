@@ -2,6 +2,7 @@
 crash-safe recording, drives disabled after exceptions, force profiles matching the simulation."""
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -124,6 +125,81 @@ def test_every_fault_stops_the_emulated_drives(tmp_path, fault):
             b.read()
     finally:
         b.close()
+
+
+def test_a_later_reset_starts_at_home_after_a_move_and_after_a_safety_stop(tmp_path):
+    """Every episode starts at home: a node reset would restart the drives' position counters where the axes
+    stand, so a later reset parks the drives and resets communication only. A second episode after a move
+    to 8 mm, and a third after a safety stop (the drives faulted), both start at counts 0 and run clean."""
+    b = CanBackend(RigParams(), record_dir=tmp_path / "rec")
+    try:
+        b.reset(seed=0)
+        out = drive(b, 400, target_m=0.008, t_command_s=0.0)
+        assert out[-1].encoder_counts[0] > 4000
+        for episode in range(2):
+            s = b.reset(seed=episode + 1)
+            assert list(s.encoder_counts) == [0, 0]
+            out = drive(b, 200, target_m=0.004, t_command_s=0.0)
+            assert all(f is None for f in out[-1].status["fault"])
+            assert out[-1].encoder_counts[0] > 1000
+            if episode == 0:
+                b.inject_fault("following_error")
+                with pytest.raises(RigSafetyStop):
+                    drive(b, 50, target_m=0.004)
+    finally:
+        b.close()
+
+
+def test_an_unplugged_ft_adapter_stops_the_rig(tmp_path):
+    """pyserial raises from the port when its USB adapter is unplugged: that stops both drives and says why."""
+    import serial
+
+    b = CanBackend(RigParams(), record_dir=tmp_path / "rec")
+    try:
+        b.reset(seed=0)
+        drive(b, 50, target_m=0.01, t_command_s=0.0)
+
+        def unplugged(*args, **kwargs):
+            raise serial.SerialException("device reports readiness to read but returned no data")
+
+        b.sensor.read_until_bytes = unplugged
+        with pytest.raises(RigSafetyStop, match="F/T sensor: reading failed"):
+            drive(b, 5, target_m=0.01, t_command_s=0.0)
+        assert all(d.state is not DriveState.OPERATION_ENABLED for d in b.rig_emulator.emulator.drives)
+        with pytest.raises(RigSafetyStop, match="stopped"):
+            b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.01, 0.0))
+    finally:
+        b.close()
+
+
+def test_ft_frames_flagged_invalid_are_recorded_but_not_used_and_a_recording_is_never_overwritten(tmp_path):
+    """A frame whose status sets INVALID is written to ft_frames.csv (with its temperature) but is neither
+    fresh nor fed to the force limit; a sensor sending only such frames trips the no-valid-frame watchdog.
+    A second backend on the same folder refuses to start instead of overwriting the first recording."""
+    from haptic_env.hardware.bota import BotaStatus
+
+    rec = tmp_path / "rec"
+    b = CanBackend(RigParams(), record_dir=rec)
+    try:
+        b.reset(seed=0)
+        drive(b, 20)
+        read = b.sensor.read_until_bytes
+
+        def flagged(*args, **kwargs):
+            return [dataclasses.replace(r, status=r.status | BotaStatus.INVALID) for r in read(*args, **kwargs)]
+
+        b.sensor.read_until_bytes = flagged
+        s = drive(b, 1)[0]
+        assert not s.wrench_fresh and s.status["ft_invalid_frames"] == s.status["ft_frames"] > 0
+        with pytest.raises(RigSafetyStop, match="no valid frame"):
+            drive(b, 200)
+    finally:
+        b.close()
+    rows = read_csv(rec / "ft_frames.csv")
+    assert any(int(st) & BotaStatus.INVALID for st in rows["status"])
+    assert all(float(t) == 25.0 for t in rows["temperature_C"])  # the emulated sensor's temperature
+    with pytest.raises(FileExistsError, match="already holds a recording"):
+        CanBackend(RigParams(), record_dir=rec).reset(seed=0)
 
 
 def test_replay_of_the_can_log_gives_identical_samples(tmp_path):

@@ -35,6 +35,10 @@ def test_example_parses_to_si_units(tmp_path):
     assert s.rpdo_timeout_ms == 100
     # software limits from RigParams: the paper's 35 mm = 20,000 increments, plus the 100-increment margin
     assert drive_settings(cfg, 0).software_limits_inc == (-100, 20_100)
+    # in the drive's counts: home at the calibrated offset, where the host sends travel 0
+    shifted = parse_rig_toml(EXAMPLE_RIG_TOML.replace("tool_home_offset_inc = 0", "tool_home_offset_inc = 150000"))
+    assert drive_settings(shifted, 0).software_limits_inc == (149_900, 170_100)
+    assert drive_settings(shifted, 1).software_limits_inc == drive_settings(cfg, 1).software_limits_inc
 
 
 def test_rig_section_overrides_rig_params():

@@ -55,7 +55,7 @@ from haptic_env.backend import AXIS_NAMES, AxisSetpoints, Backend, DriveMode, Sa
 from haptic_env.backends import register_backend
 from haptic_env.params import RigParams
 
-from .bota import BotaReading, BotaSensor
+from .bota import BotaReading, BotaSensor, BotaStatus
 from .camera import CameraFrame, OpenCVCamera, RenderedCamera
 from .cia402 import DriveState, decode_statusword, state_or_none
 from .config import RigConfig, drive_settings, emulated_config, load_rig_config
@@ -83,7 +83,13 @@ logger = logging.getLogger(__name__)
 FAULTS = ("following_error", "heartbeat_loss", "master_heartbeat_loss", "rpdo_timeout", "sensor_crc",
           "sensor_silence", "camera_drop")
 
-FtFrame = tuple[int, int, tuple[float, ...]]  # (timestamp_us, status, wrench[6])
+FtFrame = tuple[int, int, tuple[float, ...]]  # (timestamp_us unwrapped, status, wrench[6])
+_FT_INVALID = int(BotaStatus.INVALID)  # a frame the sensor itself flags: recorded, never used
+
+
+def _valid(frames: list[FtFrame]) -> list[FtFrame]:
+    """The frames whose status does not flag them INVALID."""
+    return [f for f in frames if not f[1] & _FT_INVALID]
 
 
 class RigSafetyStop(RuntimeError):
@@ -260,6 +266,7 @@ class SampleAssembler:
 
     def build(self, c: CycleData, frames: list[FtFrame], ref_m: list[float], reached: list[bool],
               image: np.ndarray | None = None, truth: Any = None) -> Sample:
+        """The cycle's Sample; `frames`: every F/T frame of the cycle (INVALID ones are counted, not used)."""
         self._track_faults(c)
         counts = self.counts(c)
         return self._sample(c, counts, frames, ref_m, reached, image, truth)
@@ -267,6 +274,8 @@ class SampleAssembler:
     def _sample(self, c: CycleData, counts: np.ndarray, frames: list[FtFrame], ref_m: list[float],
                 reached: list[bool], image: np.ndarray | None, truth: Any) -> Sample:
         t = self.t_s(c.cycle)
+        n_frames = len(frames)
+        frames = _valid(frames)
         for ts_us, status, wrench in frames:
             self.wrench = np.array(wrench, dtype=float)
             self.ft_status = status
@@ -292,7 +301,8 @@ class SampleAssembler:
             "statusword": list(c.statuswords),
             "drive_state": states,
             "velocity_m_s": [float(c0 - p0) * m0 / self.period_s, float(c1 - p1) * m1 / self.period_s],
-            "ft_frames": len(frames),
+            "ft_frames": n_frames,
+            "ft_invalid_frames": n_frames - len(frames),
             "cycle": c.cycle,
         }
         currents = np.array((c.current_mA(0), c.current_mA(1)), dtype=float)
@@ -408,6 +418,7 @@ class CanBackend(Backend):
                                          "sensor" if self.emulated else "host")
         self.assembler.set_node_ids(self.node_ids)
         self._started = False
+        self._brought_up = False
         self._closed = False
         self._stop: RigSafetyStop | None = None
         self._runs: list[dict[str, Any]] = []
@@ -423,6 +434,11 @@ class CanBackend(Backend):
     def _start(self, seed: int | None) -> None:
         cfg = self.config
         self.record_dir.mkdir(parents=True, exist_ok=True)
+        earlier = [p.name for p in self.record_dir.iterdir()
+                   if p.name in ("run.json", "samples.csv", "ft_frames.csv") or p.name.startswith("can.")]
+        if earlier:  # recorded data is never overwritten
+            raise FileExistsError(f"record_dir={self.record_dir} already holds a recording "
+                                  f"({', '.join(sorted(earlier))}); pass a new folder")
         if self.emulated:
             self.rig_emulator = EmulatedRig(self.rig, cfg, seed)
             port = self.rig_emulator.ft.port
@@ -451,12 +467,12 @@ class CanBackend(Backend):
         self.sample_recorder = CsvRecorder(self.record_dir / "samples.csv", SAMPLE_COLUMNS)
         self._started = True
 
-    def _bring_up(self) -> None:
+    def _bring_up(self, communication_only: bool = False) -> None:
         cfg = self.config
         settings = [drive_settings(cfg, k, self.rig) for k in range(2)]
         self.master.stop_heartbeat()
         self.master.heartbeat_enabled = True
-        self.master.bring_up(settings, check_identity=True)
+        self.master.bring_up(settings, check_identity=True, communication_only=communication_only)
         self.master.start_cycle_heartbeat(max(1, int(round(cfg.can.master_heartbeat_period_s / self.control_period_s))))
         self.master.enable()
         self._bringup_cycle = self.decoder.last_complete
@@ -477,9 +493,15 @@ class CanBackend(Backend):
         self._stop = None
         self._skip_rpdo = False
         self._setpoint_offset_inc = [0, 0]
-        self._bring_up()
+        # A node reset restarts the drives' position counters where the axes stand; after the first bring-up
+        # the drives are parked (power stage off) and reset communication only, so home stays home.
+        later = self._brought_up and self._park_drives()
         if self.rig_emulator is not None:
-            self.rig_emulator.reset_plant(seed)
+            self.rig_emulator.reset_plant(seed)  # home before the bring-up: the drives enable where the plant is
+        self._bring_up(communication_only=later)
+        self._brought_up = True
+        if self.rig_emulator is not None:
+            self.rig_emulator.reset_plant(seed)  # and its clock restarts with the run (the bring-up's cycles ran it)
         else:
             self._home()
         self._read_ft(0)  # frames of the bring-up: not part of the run
@@ -497,6 +519,17 @@ class CanBackend(Backend):
         self.sample_recorder.write(sample_row(sample, math.nan))
         self._last_sample = sample
         return sample
+
+    def _park_drives(self) -> bool:
+        """Drives to SWITCH ON DISABLED (a fault reset first) before a later reset; False if the bus refuses
+        (the reset then restarts the nodes, as the first one does)."""
+        try:
+            self.master.fault_reset()
+            self.master.set_state(DriveState.SWITCH_ON_DISABLED)
+        except Exception as exc:  # noqa: BLE001 - any bus or drive error: fall back to the node reset
+            logger.warning("could not park the drives before reset (%s); restarting the nodes", exc)
+            return False
+        return True
 
     def _home(self) -> None:
         """Real rig: move both axes home with the profile before t = 0."""
@@ -569,13 +602,20 @@ class CanBackend(Backend):
         assert data is not None
         self._cycle = data.cycle
         self._t = self.assembler.t_s(data.cycle)
-        readings = self._read_ft(data.cycle)
+        try:
+            readings = self._read_ft(data.cycle)
+        except Exception as exc:  # noqa: BLE001 - an unplugged adapter (SerialException) or anything else: stop
+            self._safety_stop(f"F/T sensor: reading failed ({exc!r})")
         # tolist(): the same Python floats as float() of each element, in one call
-        frames: list[FtFrame] = [(r.timestamp_us, r.status, tuple(r.wrench.tolist())) for r in readings]
-        for ts, st, w in frames:
-            self.ft_recorder.write([data.cycle, ts, st, *w, 0.0])
+        # the sensor's unwrapped time stamp (its U32 us counter wraps every 71.6 min)
+        frames: list[FtFrame] = [(round(r.t_s * 1e6), r.status, tuple(r.wrench.tolist())) for r in readings]
+        for r, (ts, st, w) in zip(readings, frames, strict=True):
+            self.ft_recorder.write([data.cycle, ts, st, *w, r.temperature_C])
         if self.camera is not None:
-            frame = self.camera.poll(self._t)
+            try:
+                frame = self.camera.poll(self._t)
+            except Exception as exc:  # noqa: BLE001 - a lost camera stops the rig as a lost sensor does
+                self._safety_stop(f"camera: reading failed ({exc!r})")
             if frame is not None:
                 self.latest_frame = frame
         truth = None
@@ -621,7 +661,7 @@ class CanBackend(Backend):
             if age > timeout + 1e-12:
                 return (f"node {nid} ({names[nid]}): heartbeat lost "
                         f"(none for {age * 1e3:.0f} ms > {timeout * 1e3:.0f} ms)")
-        if frames:
+        if _valid(frames):
             self._watch.last_ft_cycle = data.cycle
         silent_s = (data.cycle - self._watch.last_ft_cycle) * self.control_period_s
         if silent_s > cfg.ft_sensor.timeout_s + 1e-12:

@@ -442,12 +442,13 @@ def parse_rig_toml(text: str) -> RigConfig:
     return parse_rig_config(data)
 
 
-def software_limits_inc(rig: RigParams, axis: int, margin_inc: int = 0) -> tuple[int, int]:
+def software_limits_inc(rig: RigParams, axis: int, margin_inc: int = 0, home_offset_inc: int = 0) -> tuple[int, int]:
     """0x607D (min, max) in increments for axis 0 (tool) or 1 (tissue): RigParams' travel limits
-    widened by `margin_inc` (the host refuses targets outside the travel itself)."""
+    widened by `margin_inc` (the host refuses targets outside the travel itself), in the drive's counts:
+    home (travel 0) is at `home_offset_inc`, where the host sends travel 0 (`calibration.home_offset_inc`)."""
     ax = rig.tool_axis if axis == 0 else rig.tissue_axis
-    lo = math.floor(ax.lower_limit_m / ax.m_per_increment + 1e-9) - margin_inc
-    hi = math.ceil(ax.upper_limit_m / ax.m_per_increment - 1e-9) + margin_inc
+    lo = math.floor(ax.lower_limit_m / ax.m_per_increment + 1e-9) - margin_inc + home_offset_inc
+    hi = math.ceil(ax.upper_limit_m / ax.m_per_increment - 1e-9) + margin_inc + home_offset_inc
     return lo, hi
 
 
@@ -466,7 +467,8 @@ def drive_settings(config: RigConfig, axis: int, rig: RigParams | None = None, *
         consumer_heartbeat=(c.master_node_id, int(round(c.heartbeat_timeout_s * 1000))),
         rpdo_timeout_ms=int(round(c.rpdo_timeout_s * 1000)),
         following_error_window_inc=dp.following_error_window_inc,
-        software_limits_inc=software_limits_inc(rig, axis, config.safety.limit_margin_inc),
+        software_limits_inc=software_limits_inc(rig, axis, config.safety.limit_margin_inc,
+                                                config.calibration.home_offset_inc[axis]),
         quick_stop_option=6,
         quick_stop_deceleration_rpm_s=int(round(dp.quick_stop_deceleration_rpm_s)),
         abort_connection_option=3,

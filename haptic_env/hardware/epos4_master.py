@@ -784,11 +784,15 @@ class Epos4Master:
         heartbeat_timeout_s: float | None = None,
         check_identity: bool = True,
         timeout_s: float = 2.0,
+        communication_only: bool = False,
     ) -> list[DriveReading]:
         """NMT reset, identity check, configuration in PRE-OPERATIONAL, master heartbeat, NMT start.
 
         Returns the first lock-step readings (drives in SWITCH ON DISABLED, power stage off).
         heartbeat_timeout_s: if set, every `step` raises Epos4Error when a drive's heartbeat is older.
+        communication_only: NMT reset communication instead of reset node: the application keeps its state,
+        the position counter (an incremental encoder's restarts at 0 on a node reset) among it; the drives
+        must already be out of OPERATION ENABLED.
         """
         per_drive = [settings] * len(self.drives) if isinstance(settings, DriveSettings) else list(settings)
         if len(per_drive) != len(self.drives):
@@ -797,7 +801,7 @@ class Epos4Master:
         if len(periods) != 1:
             raise ValueError(f"all drives need the same sync_period_s, got {sorted(periods)}")
         for d, s in zip(self.drives, per_drive, strict=True):
-            d.reset(timeout_s)
+            d.reset(timeout_s, communication_only=communication_only)
             if check_identity:
                 d.check_identity()
             d.configure(s)

@@ -4,7 +4,8 @@ What a run leaves in its `record_dir` (all written as the run goes, flushed at l
 killed run leaves everything up to the kill readable):
 
 * `can.asc` (or `.blf`): every CAN frame the master sent and received, through `can.Logger`.
-* `ft_frames.csv`: every valid F/T frame with the control cycle that consumed it (`FT_COLUMNS`).
+* `ft_frames.csv`: every F/T frame that passed its CRC, with the control cycle that consumed it (`FT_COLUMNS`;
+  timestamp_us unwrapped; frames whose status flags them INVALID are recorded but not used).
 * `samples.csv`: the backend's samples, one row per control cycle (`SAMPLE_COLUMNS`), SI units.
 * `run.json`: what the replay needs to decode the log (node ids, PDO maps, SYNC period, home offsets)
   and, per `reset()`, the cycle at t = 0 and the seed.
