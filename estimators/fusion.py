@@ -245,14 +245,20 @@ class FusionTrace:
     rejected_current: np.ndarray
     rejected_ft: np.ndarray
     process_intensity_N2_s3: float
+    variance_reset_N2: np.ndarray | None = None
 
     def smooth(self) -> SmoothedTrace:
-        """Offline Rauch-Tung-Striebel smoothing of this record (filterpy.kalman.rts_smoother)."""
+        """Offline Rauch-Tung-Striebel smoothing of this record (filterpy.kalman.rts_smoother).
+
+        The force variance the filter added at a covariance reset (`variance_reset_N2`, N^2 per step) is added
+        to that step's process noise: the smoother then sees the jump the filter saw, and does not spread it
+        backwards as a low-variance event."""
         n = self.x.shape[0]
         if n < 2:
             raise ValueError("need at least 2 steps to smooth")
         # filterpy's module-level rts_smoother uses Fs[k], Qs[k] for the transition k -> k+1
         dt_next = np.append(self.dt_s[1:], self.dt_s[-1])
+        resets = self.variance_reset_N2
         if np.all(dt_next == dt_next[0]):
             F, Q = model_matrices(float(dt_next[0]), self.process_intensity_N2_s3)
             Fs, Qs = np.broadcast_to(F, (n, 2, 2)), np.broadcast_to(Q, (n, 2, 2))
@@ -261,6 +267,9 @@ class FusionTrace:
             Qs = np.empty((n, 2, 2))
             for k in range(n):
                 Fs[k], Qs[k] = model_matrices(float(dt_next[k]), self.process_intensity_N2_s3)
+        if resets is not None and np.any(resets[1:]):
+            Qs = np.array(Qs)  # writable
+            Qs[:-1, 0, 0] += resets[1:]  # the prior of step k + 1 = F P_k F^T + Q_k + its reset
         xs, Ps, _, _ = rts_smoother(self.x.copy(), self.P.copy(), Fs, Qs)
         return SmoothedTrace(xs[:, 0].copy(), np.sqrt(Ps[:, 0, 0]), xs[:, 1].copy(), xs, Ps)
 
@@ -317,6 +326,8 @@ class ForceFusion:
         self._p11 = (r0 if rate_std_N_s is None else positive_float("rate_std_N_s", rate_std_N_s)) ** 2
         self._n = self._uc = self._uf = self._xc = self._xf = self._mc = self._mf = 0
         self._n_agree = self._n_reset = self._coast = 0
+        self.last_variance_reset_N2 = 0.0  # N^2 the last step added to the force variance (a covariance reset)
+        self._set_dt(self.dt_s)  # a per-step dt of the last run does not outlive it
 
     def _set_dt(self, dt_s: float) -> None:
         dt = positive_float("dt_s", dt_s)
@@ -363,6 +374,7 @@ class ForceFusion:
         p11 = self._p11 + self._q11
         gate = self.gate_chi2
         self._n += 1
+        self.last_variance_reset_N2 = 0.0
 
         has_c = z_current_N is not None
         has_f = z_ft_N is not None
@@ -397,7 +409,8 @@ class ForceFusion:
                 if agree or coasted:
                     # the prediction has lost track (both sources agree on a change, or nothing has been
                     # accepted for too long): reset the force variance so the measurements are taken
-                    p00 += max(yc * yc if has_c else 0.0, yf * yf if has_f else 0.0)
+                    self.last_variance_reset_N2 = added = max(yc * yc if has_c else 0.0, yf * yf if has_f else 0.0)
+                    p00 += added
                     use_c, use_f = has_c, has_f
                     if agree:
                         self._n_agree += 1
@@ -472,6 +485,7 @@ class ForceFusion:
         x = np.empty((n, 2))
         P = np.empty((n, 2, 2))
         flags = np.zeros((n, 4), dtype=bool)
+        resets = np.zeros(n)
         mc = np.isnan(zc)
         mf = np.isnan(zf)
         for k in range(n):
@@ -483,8 +497,9 @@ class ForceFusion:
             P[k, 0, 1] = P[k, 1, 0] = self._p01
             P[k, 1, 1] = self._p11
             flags[k] = (out.used_current, out.used_ft, out.rejected_current, out.rejected_ft)
+            resets[k] = self.last_variance_reset_N2
         return FusionTrace(x[:, 0].copy(), np.sqrt(P[:, 0, 0]), x[:, 1].copy(), x, P, dts,
-                           flags[:, 0], flags[:, 1], flags[:, 2], flags[:, 3], self._q)
+                           flags[:, 0], flags[:, 1], flags[:, 2], flags[:, 3], self._q, resets)
 
 
 def _neg_log_likelihood(q: float, zc: list, zf: list, dt: float, rc: list, rf: list) -> float:

@@ -165,6 +165,35 @@ def test_rts_smoother_beats_filter():
     assert np.all(sm.std_N <= trace.std_N + 1e-12)
 
 
+def test_smoother_keeps_a_step_the_filter_took_by_a_covariance_reset():
+    """A 5 N step that both sources agree on is taken by a covariance reset (the gate rejected both). The
+    smoother gets the added variance as that step's process noise, so before the step it stays at the true
+    0 N within its stated std; without it, it had spread the step back (4.4 N twenty samples early)."""
+    rng = np.random.default_rng(0)
+    n, ks = 600, 300
+    f = np.where(np.arange(n) >= ks, 5.0, 0.0)
+    zc, zf = f + rng.normal(0, 0.05**0.5, n), f + rng.normal(0, 0.04, n)
+    fusion = ForceFusion(FusionNoise(0.05, 0.0016, 1.0), DT)
+    fusion.reset(0.0, 0.1, 1.0)
+    trace = fusion.run(zc, zf)
+    assert fusion.stats.n_agreed_overrides >= 1 and trace.variance_reset_N2[ks] > 20.0
+    sm = trace.smooth()
+    for j in (1, 5, 20, 100):
+        assert abs(sm.force_N[ks - j]) < 4 * sm.std_N[ks - j], j
+    assert abs(sm.force_N[ks + 20] - 5.0) < 4 * sm.std_N[ks + 20]
+
+
+def test_reset_restores_the_nominal_period():
+    """A run at another dt does not leak into the next one: after reset the filter is a fresh one."""
+    rng = np.random.default_rng(1)
+    zc, zf = rng.normal(1.0, 0.2, 200), rng.normal(1.0, 0.05, 200)
+    noise = FusionNoise(SIGMA_C ** 2, SIGMA_FT ** 2, 2e4)
+    used = ForceFusion(noise, DT)
+    used.run(zc, zf, dt_s=0.02)
+    used.reset()
+    np.testing.assert_array_equal(used.run(zc, zf).force_N, ForceFusion(noise, DT).run(zc, zf).force_N)
+
+
 def _filterpy_reference(noise, zc, zf, dts, rcs, gate_chi2, max_coast):
     """The same filter written with filterpy's KalmanFilter: predict, gate on the prior (with the
     agreement and coasting rules of the module docstring), one joint update with the accepted rows."""
