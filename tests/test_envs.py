@@ -146,6 +146,19 @@ def test_a_drive_fault_ends_the_episode_and_is_not_cleared_by_a_travel_limit():
     assert tool.fault is None
 
 
+def test_probe_without_ground_truth_needs_a_vision_model():
+    """On a backend without ground truth (the real rig) the deformation comes from the vision model alone;
+    without one Probe-v0 refuses to run rather than judge a constant 0 %."""
+    import dataclasses
+
+    env = make("haptic_env/Probe-v0", vision_model=None).unwrapped
+    backend = env.backend
+    reset = backend.reset
+    backend.reset = lambda seed=None: dataclasses.replace(reset(seed=seed), truth=None)
+    with pytest.raises(ValueError, match="pass a vision_model"):
+        env.reset(seed=0)
+
+
 class _Recorder(gym.Env):
     """A tiny env that records which action it got; its observation is the step counter."""
 
@@ -196,6 +209,8 @@ def test_delay_wrapper_in_milliseconds_is_seeded_and_bounded():
     assert set(a[10:]) <= {1, 2, 3, 4}  # 10-40 ms at 10 ms steps, rounded up
     with pytest.raises(ValueError, match="action_delay"):
         StochasticDelay(_Recorder(), action_delay=(5, 1))
+    with pytest.raises(ValueError, match="whole numbers"):  # 0.5-1.5 steps would have meant 0-2
+        StochasticDelay(_Recorder(), obs_delay=(0.5, 1.5))
 
 
 def test_delay_wrapper_checks_actions_when_they_are_sent():

@@ -202,6 +202,41 @@ def test_ft_frames_flagged_invalid_are_recorded_but_not_used_and_a_recording_is_
         CanBackend(RigParams(), record_dir=rec).reset(seed=0)
 
 
+def test_homing_on_the_real_rig_path_returns_home_and_stops_on_a_fault(tmp_path):
+    """The real rig homes inside reset (park, reset communication, profile move to 0). Run here on the emulated
+    rig, whose plant stays where the run left it: from 8 mm it comes back to home; a drive fault during the move
+    stops both axes and says that it happened while homing."""
+    b = CanBackend(RigParams(), record_dir=tmp_path / "rec")
+
+    def real_rig_reset():
+        assert b._park_drives()
+        b._bring_up(communication_only=True)
+        b._home()
+
+    try:
+        for seed in (0, 1):
+            b.reset(seed=seed)
+            assert drive(b, 500, target_m=0.008, t_command_s=0.0)[-1].encoder_counts[0] > 4000
+            if seed == 0:
+                real_rig_reset()
+                last = b.decoder.get(b.decoder.last_complete)
+                assert abs(last.position_inc(0)) <= 3 and abs(last.position_inc(1)) <= 3
+        cycle, calls = b.master.cycle, [0]
+
+        def faulting_cycle(*args, **kwargs):
+            calls[0] += 1
+            if calls[0] == 50:
+                b.rig_emulator.emulator.drive(b.node_ids[0]).inject_fault(0x5113)
+            return cycle(*args, **kwargs)
+
+        b.master.cycle = faulting_cycle
+        with pytest.raises(RigSafetyStop, match="homing: node 1 .*EMCY 0x5113"):
+            real_rig_reset()
+        assert all(d.state is not DriveState.OPERATION_ENABLED for d in b.rig_emulator.emulator.drives)
+    finally:
+        b.close()
+
+
 def test_replay_of_the_can_log_gives_identical_samples(tmp_path):
     rec = tmp_path / "rec"
     live = CanBackend(RigParams(), record_dir=rec)

@@ -47,6 +47,10 @@ class StochasticDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.period_ms = None if period_ms is None else period_ms * 1e3
         self.obs_delay = self._check_range("obs_delay", obs_delay)
         self.action_delay = self._check_range("action_delay", action_delay)
+        if unit == "steps":
+            for name, rng in (("obs_delay", self.obs_delay), ("action_delay", self.action_delay)):
+                if any(v != int(v) for v in rng):
+                    raise ValueError(f"{name} in steps must be whole numbers, got {rng!r} (or pass unit='ms')")
         self.unit = unit
         max_steps = self._to_steps(self.obs_delay[1]) + self._to_steps(self.action_delay[1])
         self.history = int(history) if history is not None else max(1, max_steps)

@@ -41,7 +41,7 @@ import logging
 import math
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -539,15 +539,31 @@ class CanBackend(Backend):
         self.motion.reset(self.counts_to_m(counts))
         self.motion.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.0, 0.0), 0.0)
         t = 0.0
+        timeout = self.config.can.cycle_timeout_s
+        reached = [False, False]
         for _ in range(int(30.0 / self.control_period_s)):
             inc, _, reached = self.motion.step(t)
-            self.master.cycle([inc[k] + self.assembler.home[k] for k in range(2)],
-                              timeout_s=self.config.can.cycle_timeout_s)
+            self._homing_cycle(lambda inc=inc: self.master.cycle([inc[k] + self.assembler.home[k] for k in range(2)],
+                                                                 timeout_s=timeout))
             t += self.control_period_s
             if all(reached):
                 break
+        if not all(reached):
+            self._safety_stop("homing: the axes did not reach home within 30 s")
         for _ in range(int(0.2 / self.control_period_s)):
-            self.master.step(timeout_s=self.config.can.cycle_timeout_s)
+            self._homing_cycle(lambda: self.master.step(timeout_s=timeout))
+
+    def _homing_cycle(self, cycle: Callable[[], object]) -> None:
+        """One cycle of the homing move, watched as a run's cycles are (drives and bus; the F/T sensor is not
+        tared yet): a fault stops both axes and says why."""
+        try:
+            cycle()
+        except Exception as exc:  # noqa: BLE001 - a lost bus or drive during homing: stop, as in a run
+            self._safety_stop(f"homing: {exc!r}")
+        data = self.decoder.get(self.decoder.last_complete)
+        cause = self._check_drives(data) if data is not None else "homing: no cycle decoded"
+        if cause is not None:
+            self._safety_stop(f"homing: {cause}")
 
     def _write_run_json(self) -> None:
         cfg = self.config
@@ -638,6 +654,13 @@ class CanBackend(Backend):
         return self._last_sample
 
     def _check(self, data: CycleData, frames: list[FtFrame], force_N: float) -> str | None:
+        cause = self._check_drives(data)
+        if cause is not None:
+            return cause
+        return self._check_sensors(data, frames, force_N)
+
+    def _check_drives(self, data: CycleData) -> str | None:
+        """EMCY, drive state and heartbeats of one cycle: why the rig must stop, or None."""
         cfg = self.config
         names = self._axis_names
         for f in data.emcy:
@@ -661,6 +684,11 @@ class CanBackend(Backend):
             if age > timeout + 1e-12:
                 return (f"node {nid} ({names[nid]}): heartbeat lost "
                         f"(none for {age * 1e3:.0f} ms > {timeout * 1e3:.0f} ms)")
+        return None
+
+    def _check_sensors(self, data: CycleData, frames: list[FtFrame], force_N: float) -> str | None:
+        """F/T frames, camera and force limit of one cycle: why the rig must stop, or None."""
+        cfg = self.config
         if _valid(frames):
             self._watch.last_ft_cycle = data.cycle
         silent_s = (data.cycle - self._watch.last_ft_cycle) * self.control_period_s

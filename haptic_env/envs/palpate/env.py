@@ -80,7 +80,10 @@ class PalpateEnv(RigEnv):
             offset = int(self.np_random.integers(-self.max_offset_mm, self.max_offset_mm + 1)) if present else None
         self.inclusion_mm = offset
         self._ensure_built()
+        built = self._backend
         self._backend = self._backend_for(offset)
+        if built is not None and built is not self._backend and all(built is not b for b in self._backends.values()):
+            built.close()  # the base's default backend, never used here (a CAN one would hold the bus)
         return super().reset(seed=seed, options=options)
 
     def close(self) -> None:

@@ -44,6 +44,9 @@ class ProbeEnv(RigEnv):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
     def _task_reset(self, options: dict[str, Any]) -> None:
+        if self._sample.truth is None and self._vision is None:
+            raise ValueError("Probe-v0 judges the deformation by the ground truth or, without one (the real rig), by "
+                             "the vision model: this backend has no ground truth, so pass a vision_model")
         target = options.get("target_pct")
         if target is not None and not (np.isscalar(target) and 0.0 <= float(target) <= 100.0):  # NaN fails too
             raise ValueError(f"options['target_pct'] must be a deformation in [0, 100] %, got {target!r}")
