@@ -3,12 +3,16 @@
     python -m experiments.evaluate_policy --model DIR/model.zip --episodes 100 --out DIR2 [--seed S]
 
 Episode i of both runs is reset with seed S + i, so policy and baseline meet the same targets and
-phantoms. Baselines: Probe-v0, a force-limited proportional controller on the deformation
+phantoms; S defaults to 1000, apart from the seeds training uses (its vector envs reset with 0, 1, ...,
+its evaluation env with seed + 10,000). Baselines: Probe-v0, a force-limited proportional controller on the deformation
 (`haptic_env.envs.probe.baseline`); Palpate-v0, a raster scan with the stiffness estimator
 (`haptic_env.envs.palpate.baseline`). summary.json keys: policy_/baseline_ success_rate, mean_time_s
 (time to the episode's end, successes only), max_force_N (largest fused force over all episodes),
 force_violations (episodes ended by the force limit); for Palpate also localisation_accuracy (share of
-correct declarations) and mean_probes. Plots of sample episodes: episodes.png.
+episodes declared right: presence right and, if present, within the tolerance), split into
+inclusion_localisation_accuracy (episodes with an inclusion: found within the tolerance) and
+absence_accuracy (episodes without: declared absent), with inclusion_episodes, and mean_probes.
+Plots of sample episodes: episodes.png.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ def run_episodes(env: gym.Env, act, seeds: list[int], reset_agent=None, bar: tqd
         episodes.append({"seed": seed, "success": bool(info.get("is_success", False)), "time_s": info["t_s"],
                          "max_force_N": max_f, "violation": bool(info.get("violation", False)),
                          "probes": info.get("probes"), "target_pct": info.get("target_pct"),
-                         "trace": np.array(trace)})
+                         "has_inclusion": info.get("inclusion_mm") is not None, "trace": np.array(trace)})
         if bar is not None:
             bar.update(1)
     return episodes
@@ -67,7 +71,13 @@ def figures(prefix: str, episodes: list[dict], palpate: bool) -> dict:
         f"{prefix}_force_violations": int(sum(e["violation"] for e in episodes)),
     }
     if palpate:
-        out[f"{prefix}_localisation_accuracy"] = out[f"{prefix}_success_rate"]
+        out[f"{prefix}_localisation_accuracy"] = out[f"{prefix}_success_rate"]  # a success is a right declaration
+        present = [e for e in episodes if e["has_inclusion"]]
+        absent = [e for e in episodes if not e["has_inclusion"]]
+        out[f"{prefix}_inclusion_episodes"] = len(present)
+        out[f"{prefix}_inclusion_localisation_accuracy"] = (
+            float(np.mean([e["success"] for e in present])) if present else float("nan"))
+        out[f"{prefix}_absence_accuracy"] = float(np.mean([e["success"] for e in absent])) if absent else float("nan")
         out[f"{prefix}_mean_probes"] = float(np.mean([e["probes"] for e in episodes]))
     return out
 
@@ -123,6 +133,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser = base_parser(__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, required=True)
     parser.add_argument("--episodes", type=int, default=100)
+    parser.set_defaults(seed=1000)
     args = parser.parse_args(argv)
     summary = evaluate(args.model, 5 if args.quick else args.episodes, args.out, args.seed)
     print_table(f"evaluate {summary['env_id']} -> {args.out}", [(k, v) for k, v in summary.items()])

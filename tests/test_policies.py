@@ -61,3 +61,14 @@ def test_evaluate_policy_against_the_baseline(trained, tmp_path):
     # the scripted controller solves the task it was written for
     assert summary["baseline_success_rate"] == 1.0 and summary["baseline_force_violations"] == 0
     assert (tmp_path / "episodes.png").stat().st_size > 10_000
+
+
+def test_palpate_figures_split_localisation_by_presence():
+    """Localisation accuracy counts every right declaration; its split scores the inclusion episodes (found
+    within the tolerance) and the others (declared absent) apart, counted here by hand."""
+    eps = [dict(success=s, has_inclusion=h, time_s=1.0, max_force_N=1.0, violation=False, probes=3)
+           for s, h in ((True, True), (False, True), (True, True), (True, False), (True, False))]
+    f = evaluate_policy.figures("policy", eps, palpate=True)
+    assert f["policy_localisation_accuracy"] == 0.8
+    assert f["policy_inclusion_episodes"] == 3
+    assert f["policy_inclusion_localisation_accuracy"] == 2 / 3 and f["policy_absence_accuracy"] == 1.0

@@ -173,3 +173,47 @@ def test_wave_model_is_stable_for_any_delay():
         )
         assert nyquist_stability(model).stable
         assert delay_margin(model).critical_delay_s == math.inf
+
+
+def test_nyquist_margin_finds_the_first_loss_of_stability_when_windows_follow():
+    """L0 = 0.6 s / ((s^2 + 0.4 s + 1)(s + 1)) crosses |L0| = 1 twice, and stability in T is not monotone:
+    unstable windows alternate with stable ones. Both exact methods give the first loss of stability. A
+    high-order Pade closed loop confirms it: stable at 0.99 T*, unstable at 1.01 T*."""
+    s = ct.tf("s")
+    loop = 0.6 * s / ((s**2 + 0.4 * s + 1) * (s + 1))
+    t_pm = delay_margin(loop).critical_delay_s
+    t_nyq = delay_margin_nyquist(loop).critical_delay_s
+    assert t_nyq == pytest.approx(t_pm, rel=1e-6)
+
+    def pade_stable(t):
+        num, den = ct.pade(t, 12)
+        return bool(np.all(ct.feedback(loop * ct.tf(num, den), 1).poles().real < 0))
+
+    assert pade_stable(0.99 * t_pm) and not pade_stable(1.01 * t_pm)
+
+
+def test_sampled_phase_margin_is_negative_where_the_loop_is_unstable():
+    """Beyond the critical round trip (2.5 samples here) the phase margin is negative, as the gain margin
+    below one says; within it, positive."""
+    sm = sampled_margins(pf_model(), 1e-3)
+    n_star = sm.critical_delay_samples
+    for n in (2, 3):
+        m = sampled_margins(pf_model(), 1e-3, delay_samples=n)
+        assert (m.phase_margin_deg > 0) == (n < n_star) == (m.gain_margin > 1.0)
+        assert -180.0 < m.phase_margin_deg <= 180.0
+
+
+def test_wave_model_drift_mode_is_marginal_not_unstable():
+    """With an ideal slave L0(0) = -1: the closed loop has a root at s = 0 for every delay (position drift).
+    It is neither counted as unstable by the Nyquist count nor taken for a crossover at w -> 0."""
+    from controllers.stability import LinearEnvironment
+    from controllers.teleop import WaveVariableParams
+
+    dev = MasterDeviceParams(mass_kg=0.3, damping_Ns_per_m=1.5)
+    for t in (0.0, 0.05, 0.2):
+        model = linear_model(WaveVariableParams(20.0), dev, HandImpedance(), LinearEnvironment(800.0, 3.0), None,
+                             t / 2, t / 2)
+        assert abs(model.loop()(0.0) + 1.0) < 1e-9
+        assert nyquist_stability(model).stable
+    assert delay_margin(model).critical_delay_s == math.inf
+    assert delay_margin_nyquist(model).critical_delay_s == math.inf

@@ -207,6 +207,12 @@ def _contour(lp: _Loop, gain: float = 1.0) -> np.ndarray:
     poles = lp.poles
     tol = 1e-9 * max(1.0, float(np.max(np.abs(poles))) if poles.size else 1.0)
     axis_poles = sorted({round(float(abs(p.imag)), 12) for p in poles if abs(p.real) <= tol})
+    if not axis_poles or axis_poles[0] != 0.0:
+        f0 = 1.0 + gain * complex(lp(np.array([0j]))[0])
+        if abs(f0) <= 1e-9 * max(1.0, abs(f0 - 1.0)):
+            # a closed-loop root at s = 0 for every delay (L0(0) = -1, wave variables' position drift):
+            # indented around like an open-loop pole there, it counts as marginal, not unstable
+            axis_poles = [0.0, *axis_poles]
     lo, hi = _frequency_span(lp, gain)
     eps = 1e-6 * lo
     pieces = []
@@ -249,7 +255,10 @@ def _refined_argument_change(lp: _Loop, delay_s: float, gain: float) -> tuple[fl
 
 
 def nyquist_stability(loop: LoopLike, delay_s: float | None = None, gain: float = 1.0) -> NyquistResult:
-    """Closed-loop stability of 1 + g L0(s) e^{-sT} by the Nyquist criterion with the exact delay."""
+    """Closed-loop stability of 1 + g L0(s) e^{-sT} by the Nyquist criterion with the exact delay.
+
+    A root at s = 0 for every delay (L0(0) = -1: a drift mode, as wave variables' position drift with an
+    ideal slave) is marginal: the contour passes to its right and it is not counted as unstable."""
     lp, _, t = _loop_and_delay(loop, delay_s)
     g = require_positive("nyquist_stability", "gain", gain)
     if t > 0 and abs(g * lp.d) >= 1.0:
@@ -293,6 +302,10 @@ def delay_margin(loop: LoopLike) -> DelayMargin:
     pm = np.atleast_1d(np.asarray(pm, dtype=float))
     wgc = np.atleast_1d(np.asarray(wgc, dtype=float))
     keep = np.isfinite(pm) & (wgc > 1e-9)
+    if not np.any(np.abs(lp.poles) <= 1e-12) and abs(abs(complex(lp(np.array([0j]))[0])) - 1.0) < 1e-9:
+        # |L0(0)| = 1 exactly: a crossover found at w -> 0 is the drift mode's root at s = 0 (marginal for every
+        # delay, see `nyquist_stability`), not a frequency at which a delay can destabilise the loop
+        keep &= wgc > _frequency_span(lp)[0]
     if not np.any(keep):
         return DelayMargin(float("inf"), float("nan"), float("nan"), "phase-margin")
     pm, wgc = pm[keep], wgc[keep]
@@ -301,39 +314,52 @@ def delay_margin(loop: LoopLike) -> DelayMargin:
     return DelayMargin(float(t[i]), float(wgc[i]), float(pm[i]), "phase-margin")
 
 
+def _wrapped_deg(phase_rad: float) -> float:
+    """A phase margin in degrees, in (-180, 180]: negative when the loop is unstable at that crossover."""
+    deg = float(np.rad2deg(phase_rad))
+    return 180.0 - ((180.0 - deg) % 360.0)
+
+
 def delay_margin_nyquist(loop: LoopLike, rel_tol: float = 1e-7) -> DelayMargin:
-    """Exact critical round-trip delay by bisection on the Nyquist encirclement count (FRD with the
-    exact delay factor), independent of ``stability_margins``."""
+    """Exact critical round-trip delay decided by the Nyquist encirclement count (FRD with the exact delay
+    factor), independent of ``stability_margins``.
+
+    A closed-loop pole can reach the imaginary axis only at a gain crossover w_i of the delay-free loop, at
+    a delay T = (phi_i + 2 pi k) / w_i (phi_i in [0, 2 pi): the lag that puts L0(j w_i) e^{-j w_i T} at -1).
+    Those candidates are tested in increasing order with the count just below and just above each; the
+    first one that loses stability is refined by bisection on the count. Stability in T is not monotone
+    when there are several crossovers (stable windows open and close), so a search that doubles T could
+    step over an unstable window and report a later boundary."""
     lp, l0, _ = _loop_and_delay(loop, 0.0)
-    if not nyquist_stability(l0 if not isinstance(loop, TeleopLinearModel) else loop, 0.0).stable:
+    target = loop if isinstance(loop, TeleopLinearModel) else l0
+    if not nyquist_stability(target, 0.0).stable:
         return DelayMargin(0.0, float("nan"), float("nan"), "nyquist")
     lo_w, hi_w = _frequency_span(lp)
     w = np.logspace(np.log10(lo_w), np.log10(hi_w), 20000)
-    mag = np.abs(lp(1j * w))
-    if np.all(mag < 1.0):
+    crossings = _gain_crossovers(lp, w)
+    if not crossings.size:
         return DelayMargin(float("inf"), float("nan"), float("nan"), "nyquist")
-    wc = float(w[np.flatnonzero(mag >= 1.0).max()])
-    target = loop if isinstance(loop, TeleopLinearModel) else l0
 
     def stable(t: float) -> bool:
         return nyquist_stability(target, t).stable
 
-    t_lo, t_hi = 0.0, 0.5 / wc
-    for _ in range(60):
-        if not stable(t_hi):
-            break
-        t_lo, t_hi = t_hi, 2.0 * t_hi
-    else:
-        return DelayMargin(float("inf"), float("nan"), float("nan"), "nyquist")
-    t_star = _bisect_boundary(stable, t_lo, t_hi, rel_tol)
-    crossings = _gain_crossovers(lp, w)
-    pm = float("nan")
-    if crossings.size:
-        ph = np.angle(lp(1j * crossings) * np.exp(-1j * crossings * t_star))
-        i = int(np.argmin(np.abs(np.abs(ph) - np.pi)))
-        wc = float(crossings[i])
-        pm = float(np.rad2deg(np.mod(np.angle(lp(np.array([1j * wc]))[0]) + np.pi, 2 * np.pi)))
-    return DelayMargin(float(t_star), wc, pm, "nyquist")
+    phases = np.angle(lp(1j * crossings))
+    lags = np.mod(phases + np.pi, 2 * np.pi)
+    candidates = sorted(((lag + 2 * np.pi * k) / wc, float(wc), float(ph))
+                        for wc, lag, ph in zip(crossings, lags, phases, strict=True) for k in range(4))
+    t_prev = 0.0  # stable
+    for t_c, wc, ph in candidates:
+        if t_c <= 0.0:
+            continue
+        lo, hi = max(t_prev, t_c * (1.0 - 1e-6)), t_c * (1.0 + 1e-6)
+        if not stable(lo):  # lost between two candidates: only on a count the grid missed; bisect there
+            t_star = _bisect_boundary(stable, t_prev, lo, rel_tol)
+            return DelayMargin(float(t_star), wc, _wrapped_deg(ph + np.pi), "nyquist")
+        if not stable(hi):
+            t_star = _bisect_boundary(stable, lo, hi, rel_tol)
+            return DelayMargin(float(t_star), wc, _wrapped_deg(ph + np.pi), "nyquist")
+        t_prev = hi
+    return DelayMargin(float("inf"), float("nan"), float("nan"), "nyquist")
 
 
 def _gain_crossovers(lp: _Loop, w: np.ndarray) -> np.ndarray:
@@ -435,11 +461,11 @@ class SampledMargins:
     Attributes:
         dt_s: sampling period (s).
         delay_samples: channel round trip n (samples) included in the gain and phase margins.
-        critical_delay_samples: channel round trip (samples, real) at which the loop loses stability;
-            every whole delay below it is stable, every whole delay above it unstable.
+        critical_delay_samples: channel round trip (samples, real) at which the loop first loses stability;
+            every whole delay below it is stable (with several crossovers, stable windows may follow).
         critical_delay_s: the same in seconds.
         crossover_rad_s: gain crossover where it happens (rad/s).
-        phase_margin_deg: phase margin at ``delay_samples`` (deg).
+        phase_margin_deg: phase margin at ``delay_samples`` (deg, in (-180, 180]; negative: unstable).
         gain_margin: critical gain factor at ``delay_samples``.
         loop: L_d(z) z^-n as a discrete TransferFunction (built from the state space; evaluate
             margins from the model rather than from this polynomial form when poles cluster at z = 1).
@@ -503,9 +529,7 @@ def sampled_margins(
     pm = float("inf")
     for i in idx:
         x = brentq(lambda v: abs(h(np.array([v]))[0]) - 1.0, w[i], w[i + 1], xtol=1e-13)
-        pm = min(
-            pm, float(np.rad2deg(np.mod(np.angle(h(np.array([x]), delay_samples)[0]) + np.pi, 2 * np.pi)))
-        )
+        pm = min(pm, _wrapped_deg(float(np.angle(h(np.array([x]), delay_samples)[0])) + np.pi))
     jdx = np.flatnonzero((np.sign(hv.imag[1:]) != np.sign(hv.imag[:-1])) & (hv.real[1:] + hv.real[:-1] < 0))
     gm = float("inf")
     for i in jdx:
