@@ -211,6 +211,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     # --- save, export, reload and evaluate through the saved estimator ---------------------------
     est = DeformationEstimator.from_training(clf, reg, mm, temperature=temperature, probability_map=pmap,
                                              contour_config=contour_cfg, contour_map=contour_map, roi=roi)
+    for stale in Path(out).glob("*.onnx"):  # an earlier run's ONNX would be loaded in place of these networks
+        stale.unlink()
     est.save(out, extra={"train_seconds": train_seconds, "data": str(args.data), "seed": args.seed})
     if not args.no_onnx:
         est.export_onnx(out)
@@ -229,8 +231,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         test_accuracy=accuracy(test.class_idx, pred_cls),
         per_class_recall=per_class_recall(test.class_idx, pred_cls).tolist(),
         confusion=confusion_matrix(test.class_idx, pred_cls).tolist(),
-        ece_test_uncalibrated=expected_calibration_error(softmax_probs(predict_logits(clf, test.images)),
-                                                         test.class_idx),
+        # the classifier alone sees what it trained on: the crop (the saved estimator crops itself)
+        ece_test_uncalibrated=expected_calibration_error(softmax_probs(predict_logits(
+            clf, test.images if roi is None else np.stack([crop_roi(img, roi) for img in test.images]))),
+            test.class_idx),
         ece_test_calibrated=expected_calibration_error(res["probabilities"], test.class_idx),
         regression_rmse_pct=rmse(true_pct, res["deformation_pct"]),
         optimised_rmse_pct=rmse(true_pct, res["optimised_pct"]),
