@@ -122,6 +122,7 @@ def evaluate(model_path: Path, episodes: int, out: Path, seed: int = 0) -> dict:
     env.close()
     palpate = env_id.startswith("haptic_env/Palpate")
     summary = {"env_id": env_id, "algo": algo, "episodes": episodes, "seed": seed,
+               "baseline_observes": getattr(baseline, "observes", None),
                **figures("policy", pol, palpate), **figures("baseline", base, palpate)}
     out = prepare_out(out)
     write_summary(out, summary)

@@ -383,8 +383,10 @@ class RigParams:
 
     tool_axis: AxisKinematics = field(default_factory=AxisKinematics)
     tissue_axis: AxisKinematics = field(
-        default_factory=lambda: AxisKinematics(travel_m=0.014, carriage_mass_kg=0.30, home_at_centre=True)
-    )  # [assumption] the phantom carriage moves +-7 mm about the phantom centre (travel 14 mm)
+        default_factory=lambda: AxisKinematics(travel_m=0.014, travel_increments=8_000, carriage_mass_kg=0.30,
+                                               home_at_centre=True)
+    )  # [assumption] the phantom carriage moves +-7 mm about the phantom centre (travel 14 mm); [paper] the same
+    # motor, 1:10 gear and rack and pinion as the knife's, so 1.75 um per increment: 14 mm = 8,000 increments
     motor: MotorParams = field(default_factory=MotorParams)
     drive: DriveParams = field(default_factory=DriveParams)
     ft_sensor: FTSensorParams = field(default_factory=FTSensorParams)

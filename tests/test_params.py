@@ -28,6 +28,11 @@ def test_kinematics_from_the_paper():
     assert ax.pinion_radius_m == pytest.approx(11.41e-3, abs=0.01e-3)
     # 200 rpm at the motor is 23.9 mm/s at the carriage (hardware notes)
     assert 200 * 2 * math.pi / 60 * ax.m_per_motor_rad == pytest.approx(23.9e-3, abs=0.05e-3)
+    # the phantom's axis has the same motor, gear and rack and pinion: the same 1.75 um per increment
+    tissue = RigParams().tissue_axis
+    assert tissue.m_per_increment == pytest.approx(1.75e-6)
+    assert tissue.pinion_radius_m == pytest.approx(ax.pinion_radius_m)
+    assert tissue.travel_m == 0.014 and tissue.lower_limit_m == -0.007
 
 
 def test_phantom_moduli_from_the_datasheet():

@@ -11,8 +11,7 @@ State observation (`obs_mode="state"`), float32, every element scaled into [-1, 
   0 tool position        (m) / tool travel * 2 - 1          (-1 home, +1 full travel 35 mm)
   1 tissue position      (m) / (tissue travel / 2)          (-1..+1 over +-7 mm)
   2 tool velocity        (m/s) / v_max (23.9 mm/s = 200 rpm at the motor)
-  3 tissue velocity      (m/s) / v_max (the tool's v_max: the tissue axis moves 0.4x the tool's metres per motor
-                         radian, so 23.9 mm/s there is 500 rpm at its motor, above the paper's 200 rpm)
+  3 tissue velocity      (m/s) / v_max (the same pinion on both axes: 200 rpm at either motor)
   4 fused force          (N) / force_limit_N
   5 fused force std      (N) / 1 N
   6-9 deformation class probabilities (vision, 4 values in [0, 1]) *2 - 1
@@ -57,8 +56,8 @@ STIFFNESS_SCALE_N_M = 250.0
 
 
 def velocity_scale_m_s(rig: RigParams) -> float:
-    """v_max (m/s): the profile velocity (200 rpm) at the tool carriage, the scale of velocity actions and observations
-    on both axes (on the tissue axis it is 500 rpm at the motor; see the module docstring)."""
+    """v_max (m/s): the profile velocity (200 rpm) at the carriage, the scale of velocity actions and observations
+    on both axes (the same motor, gear and pinion)."""
     return rig.drive.profile_velocity_rad_s * rig.tool_axis.m_per_motor_rad
 
 

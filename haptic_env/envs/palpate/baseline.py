@@ -16,6 +16,9 @@ from haptic_env.envs.base import proportional_action
 
 
 class PalpateBaseline:
+    #: what it reads (written into evaluate_policy's summary): what the rig measures, no ground truth
+    observes = "the encoder positions, the knife's place on the phantom and the online stiffness estimate"
+
     def __init__(self, spacing_mm: float = 2.0, extent_mm: float = 6.0, depth_mm: float = 9.0, ratio: float = 1.2,
                  retract_mm: float = 8.0, gain: float = 60.0) -> None:
         self.places_m = np.arange(-extent_mm, extent_mm + 1e-9, spacing_mm) * 1e-3

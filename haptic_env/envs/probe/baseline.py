@@ -14,6 +14,10 @@ from controllers import PID
 class ProbeBaseline:
     """Acts on a ProbeEnv's observation (its documented scaling) and the deformation it is judged on."""
 
+    #: what it reads beyond the policy's observation (written into evaluate_policy's summary)
+    observes = ("the deformation the episode is judged on: the simulation's true deformation where the backend "
+                "knows it (privileged: the policy sees the vision estimate), the fused force")
+
     def __init__(self, gain: float = 8.0, force_margin: float = 0.9) -> None:
         self.pid = PID(kp=gain, output_limit=1.0)
         self.force_margin = force_margin
