@@ -23,9 +23,13 @@ What it does, for each phantom:
    row is drawn at kf = 1), plus wave and TDPA at a 1 s round trip.
 
 Gain grid: kf (force displayed on the master per newton at the knife). The rig's phantom is soft (about
-86 / 108 N/m) against the hand's 200 N/m, so with kf = 1 the loop gain |kf k_e Gs Pm| stays below 1 at
-every frequency: P-F with kf = 1 is stable for any delay (critical delay infinite, analytically and in
-simulation). The boundary enters the 0-500 ms range for kf above about 1.2-1.5, so the grid is
+86 / 108 N/m) against the hand's 200 N/m, so with kf = 1 the loop gain |kf k_e Gs Pm| of the sampled
+model stays just below 1 at every frequency: it predicts P-F with kf = 1 stable for any delay, and the
+4.5 s grid runs agree. The margin is thin: the continuous model finds a crossover on ecoflex30 (81 ms), and
+a review on 2026-12-17 saw runs of 10-30 s at 80 ms on ecoflex30 grow slowly past the labels' limits (the
+drive's Coulomb friction, which the linear models leave out, adds 1-4 % of tracking gain at small
+amplitude). kf = 1 is therefore a marginal case here, not the comparison point. The boundary enters the
+0-500 ms range for kf above about 1.2-1.5, so the grid is
 kf = 1, 2, 3, 5, 8 (critical delays from about 40 ms down to a few ms) and the reference gain for the
 critical-delay comparison is ``KF_REF`` = 2 (kf = 3 was tried: its crossover near 8 Hz is where the
 drive model is least exact, and its error was larger).
