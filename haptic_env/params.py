@@ -392,7 +392,7 @@ class RigParams:
     ft_sensor: FTSensorParams = field(default_factory=FTSensorParams)
     camera: CameraParams = field(default_factory=CameraParams)
     phantom: PhantomParams = ECOFLEX10
-    contact_travel_m: float = 0.0125  # [paper] knife meets the phantom at 12 mm of travel (13 mm observed)
+    contact_travel_m: float = 0.0125  # [assumption] between the paper's 12 mm of travel and the 13 mm it observed
     knife_radius_m: float = 0.0005  # [assumption] knife edge as a 1 mm capsule (tissue notes: 0.5 mm fails)
     knife_friction: float = 0.2  # [assumption] steel on silicone, lubricated
     physics_timestep_s: float = 0.0005  # [assumption] 2 kHz; the drive's servo loops run at this rate
