@@ -268,3 +268,13 @@ def test_bad_inputs_raise_naming_them():
         loop.run(0.1, master_position_m=[1.0])  # outside the Touch workspace
     with pytest.raises(ValueError, match="duration_s"):
         loop.run(-1.0)
+
+
+def test_run_refuses_a_duration_that_is_not_whole_periods():
+    slave = IdealSlave(IdealSlaveParams(tissue_stiffness_N_per_m=300.0), 1e-3)
+    op = Operator(HandImpedance(), (ProbeAndHold(target_m=0.01),))
+    loop = TeleopLoop(PositionForceParams(1.0), slave, MasterDeviceParams.touch(), op, dt_s=1e-3)
+    with pytest.raises(ValueError, match="duration_s = 0.0015 s is not a whole number"):
+        loop.run(0.0015)
+    assert loop.run(0.25).t_s.size == 250
+

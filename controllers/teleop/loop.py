@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controllers.teleop._validate import require_finite, require_positive
+from controllers.teleop._validate import require_finite, require_positive, whole_samples
 from controllers.teleop.architectures import ArchitectureParams, make_architecture
 from controllers.teleop.channel import ChannelParams, DelayChannel
 from controllers.teleop.master import MasterAxis, MasterDeviceParams
@@ -168,7 +168,7 @@ class TeleopLoop:
         """
         dt = self.dt_s
         require_positive("TeleopLoop.run", "duration_s", duration_s)
-        n_steps = int(round(duration_s / dt))
+        n_steps = whole_samples("TeleopLoop.run", "duration_s", duration_s, dt)  # never silently rounded
         na = self.n_axes
         t = np.arange(n_steps) * dt
         motions = self.operator.motions
