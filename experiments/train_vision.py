@@ -213,7 +213,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                              contour_config=contour_cfg, contour_map=contour_map, roi=roi)
     for stale in Path(out).glob("*.onnx"):  # an earlier run's ONNX would be loaded in place of these networks
         stale.unlink()
-    est.save(out, extra={"train_seconds": train_seconds, "data": str(args.data), "seed": args.seed})
+    # the weights are bit-reproducible for the same data, code, torch build and CPU kernels (AVX2 or not):
+    # recorded so that a rerun elsewhere knows which of them it shares
+    est.save(out, extra={"train_seconds": train_seconds, "data": str(args.data), "seed": args.seed,
+                         "torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability()})
     if not args.no_onnx:
         est.export_onnx(out)
     loaded = DeformationEstimator.load(out)
