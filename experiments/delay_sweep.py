@@ -71,7 +71,9 @@ summary.json keys (SI unless suffixed; per phantom nested under the phantom's na
   critical_delay_rel_error_max                             max |.| over phantoms of critical_delay_rel_error
   pade_rel_error[tissue][order]                             Pade critical delay vs exact, kf_ref
   wave_max_stable_delay_ms, tdpa_max_stable_delay_ms        largest delay up to which every run is stable
-  passive_stable_where_pf_unstable                          wave and TDPA stable at every P-F-unstable point
+  passive_stable_where_pf_unstable                          wave and TDPA stable at every delay where P-F is unstable
+                                                            (grid and 1 s runs; at 1 s P-F runs at kf 1 and at the
+                                                            TDPA run's gain)
   unstable_points[arch]                                     [tissue, gain, delay_ms] of every unstable wave/TDPA run
   tracking_rmse_mm[arch]["100" | "300"], force_rmse_N[arch][...]  first phantom, kf_ref (see ``_errors``)
   realtime_factor                                           simulated s / wall s of the loop (after reset)
@@ -470,6 +472,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             if "wave" in archs and (not args.quick or d >= 100):
                 tasks.append(dict(base, tissue=t, arch="wave", gain=1.0, delay_ms=d, duration_s=run_s))
         tasks.append(dict(base, tissue=t, arch="pf", gain=1.0, delay_ms=LONG_DELAY_MS, duration_s=LONG_RUN_S))
+        # P-F at the TDPA run's gain too: the 1 s runs then show the passive ones stable where P-F is not
+        tasks.append(dict(base, tissue=t, arch="pf", gain=max(gains), delay_ms=LONG_DELAY_MS, duration_s=LONG_RUN_S))
         for a in ("wave", "tdpa"):
             if a in archs:
                 g = 1.0 if a == "wave" else max(gains)
@@ -533,7 +537,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 break
         return best
 
-    pf_unstable = {(r["tissue"], r["delay_ms"]) for r in pf_pts if not r["stable"]}
+    pf_unstable = {(r["tissue"], r["delay_ms"]) for r in results if r["arch"] == "pf" and not r["stable"]}
     passive_ok = all(r["stable"] for r in results if r["arch"] in ("wave", "tdpa")
                      and (r["tissue"], r["delay_ms"]) in pf_unstable)
     crit_sim = {t: {"kf_ref": crit[t]["critical_ms"],

@@ -26,5 +26,9 @@ def test_quick_sweep(tmp_path):
     assert s["critical_delay_sim_ms"]["ecoflex10"]["kf_1"] is None
     assert s["wave_max_stable_delay_ms"] >= 1000 and s["tdpa_max_stable_delay_ms"] >= 1000
     assert s["passive_stable_where_pf_unstable"] is True
+    # at 1 s, P-F at the passive runs' gain is unstable while wave and TDPA are stable
+    long = [r for r in rows if float(r["delay_ms"]) == 1000]
+    assert any(r["arch"] == "pf" and not int(r["stable"]) for r in long)
+    assert all(int(r["stable"]) for r in long if r["arch"] in ("wave", "tdpa"))
     assert abs(s["pade_rel_error"]["ecoflex10"]["1"]) > abs(s["pade_rel_error"]["ecoflex10"]["5"])
     assert s["realtime_factor"] > 0
