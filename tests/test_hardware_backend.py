@@ -235,6 +235,16 @@ def test_homing_on_the_real_rig_path_returns_home_and_stops_on_a_fault(tmp_path)
         assert all(d.state is not DriveState.OPERATION_ENABLED for d in b.rig_emulator.emulator.drives)
     finally:
         b.close()
+    # the first reset's homing too, before any run has set the backend's clock
+    first = CanBackend(RigParams(), record_dir=tmp_path / "rec_first")
+    try:
+        first._start(0)
+        first._bring_up()
+        first.rig_emulator.emulator.drive(first.node_ids[1]).inject_fault(0x5113)
+        with pytest.raises(RigSafetyStop, match="homing: node 2 .*EMCY 0x5113"):
+            first._home()
+    finally:
+        first.close()
 
 
 def test_replay_of_the_can_log_gives_identical_samples(tmp_path):

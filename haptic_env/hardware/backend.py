@@ -419,6 +419,8 @@ class CanBackend(Backend):
         self.assembler.set_node_ids(self.node_ids)
         self._started = False
         self._brought_up = False
+        self._t = 0.0  # run time (s) and last cycle, as a safety stop during the first homing reads them
+        self._cycle = 0
         self._closed = False
         self._stop: RigSafetyStop | None = None
         self._runs: list[dict[str, Any]] = []
