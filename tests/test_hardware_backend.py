@@ -115,6 +115,10 @@ def test_every_fault_stops_the_emulated_drives(tmp_path, fault):
                 b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.02, 0.0))
                 s = b.read()
         stop = info.value
+        if fault == "sensor_crc":  # the corrupted frames are counted in the samples before the stop
+            assert b.last_sample.status["ft_crc_errors"] > 0
+        else:
+            assert b.last_sample.status["ft_crc_errors"] == 0
         emu = b.rig_emulator.emulator
         assert all(d.state is not DriveState.OPERATION_ENABLED for d in emu.drives)
         latency = stop.stopped_t_s - injected

@@ -643,6 +643,7 @@ class CanBackend(Backend):
         sample = self.assembler.build(data, frames, ref_m, reached, image, truth)
         force = self.monitor.update(sample)
         sample.status["force_N"] = force
+        sample.status["ft_crc_errors"] = self.sensor.parser.crc_errors - self._watch.crc0  # since reset
         self.sample_recorder.write(sample_row(sample, force))
         self._last_sample = sample
         self._cycle_wall.append(time.perf_counter() - w0)
