@@ -137,6 +137,11 @@ def _load_shifted(data: Path, size_like: np.ndarray) -> VisionDataset | None:
     return ds
 
 
+def _cropped(images: np.ndarray, roi: tuple[int, ...]) -> np.ndarray:
+    """Every image cropped to `roi` (x, y, width, height in px)."""
+    return np.stack([crop_roi(img, roi) for img in images])
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     t_start = time.perf_counter()
     out = prepare_out(args.out)
@@ -160,8 +165,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if len(roi) != 4:
             raise ValueError(f"--roi must be x,y,width,height, got {args.roi!r}")
         # the networks train on the crop; the saved estimator crops test and shifted frames itself
-        train, val = (dataclasses.replace(d, images=np.stack([crop_roi(img, roi) for img in d.images]))
-                      for d in (train, val))
+        train, val = (dataclasses.replace(d, images=_cropped(d.images, roi)) for d in (train, val))
     summary: dict[str, Any] = {
         "n_train": len(train), "n_val": len(val), "n_test": len(test),
         "n_shifted": None if shifted is None else len(shifted),
@@ -236,8 +240,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         confusion=confusion_matrix(test.class_idx, pred_cls).tolist(),
         # the classifier alone sees what it trained on: the crop (the saved estimator crops itself)
         ece_test_uncalibrated=expected_calibration_error(softmax_probs(predict_logits(
-            clf, test.images if roi is None else np.stack([crop_roi(img, roi) for img in test.images]))),
-            test.class_idx),
+            clf, test.images if roi is None else _cropped(test.images, roi))), test.class_idx),
         ece_test_calibrated=expected_calibration_error(res["probabilities"], test.class_idx),
         regression_rmse_pct=rmse(true_pct, res["deformation_pct"]),
         optimised_rmse_pct=rmse(true_pct, res["optimised_pct"]),

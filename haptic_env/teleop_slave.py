@@ -203,13 +203,6 @@ class RigSlave:
         self.last_sample = sample
         r = self.reading
         est = self.estimator
-        if not self.estimate_forces:
-            pos = float(sample.encoder_counts[TOOL_AXIS]) * self._m_per_inc
-            vel, _ = est.differentiator.step(pos)
-            r.position_m[0] = pos - self.offset_m
-            r.velocity_m_s[0] = vel
-            self._true_list[0] = sample.truth.contact_force_N
-            return r
         if self.full_estimator:
             e = est.update(sample)
             pos, vel, fc, ff, fused, std = (e.position_m, e.velocity_m_s, e.current_force_N, e.ft_force_N,
@@ -218,6 +211,11 @@ class RigSlave:
             # RigEstimator.update without the stiffness fit (same arithmetic, same order)
             pos = float(sample.encoder_counts[TOOL_AXIS]) * self._m_per_inc
             vel, acc = est.differentiator.step(pos)
+            if not self.estimate_forces:  # only the ground truth is reported
+                r.position_m[0] = pos - self.offset_m
+                r.velocity_m_s[0] = vel
+                self._true_list[0] = sample.truth.contact_force_N
+                return r
             fc = est.model.force_N(float(sample.motor_current_mA[TOOL_AXIS]) * 1e-3, vel, acc)
             ff = est.ft.force_N(sample.wrench) if (sample.wrench_fresh and est.tared) else math.nan
             f = est.fusion.step(fc, ff if ff == ff else None, current_variance_N2=self._fusion_noise_rc(vel))

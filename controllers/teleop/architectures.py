@@ -188,9 +188,10 @@ class TimeDomainPassivityParams:
     measured slave displacement and force (trapezoidal in force), so the slave's position loop is
     inside the observed network; the master port with the force held over each step and the handle's
     measured displacement (exact under the zero-order hold). Both controllers act on a prediction of the
-    coming step (the master's with -F v dt), so each observer can dip below zero by its one-step
-    prediction error (master: |F| |dx - v dt|; slave: at most |F(k+1) - F(k)| |dx| / 2), and the
-    controllers then stop the output until energy arrives; the errors do not accumulate.
+    coming step (the master's for the handle's moving mass under its force and the hand's, the device's
+    damping left out), so each observer can dip below zero by its prediction errors (master: |F| |dx -
+    dx_predicted| per step, which can add up while W_m stays below zero; slave: at most |F(k+1) - F(k)|
+    |dx| / 2), and the controllers then allow no predicted output until energy arrives.
 
     Attributes:
         force_gain: kf of the underlying position-force law.

@@ -563,7 +563,7 @@ class CanBackend(Backend):
         except Exception as exc:  # noqa: BLE001 - a lost bus or drive during homing: stop, as in a run
             self._safety_stop(f"homing: {exc!r}")
         data = self.decoder.get(self.decoder.last_complete)
-        cause = self._check_drives(data) if data is not None else "homing: no cycle decoded"
+        cause = self._check_drives(data) if data is not None else "no cycle decoded"
         if cause is not None:
             self._safety_stop(f"homing: {cause}")
 
@@ -647,7 +647,7 @@ class CanBackend(Backend):
         self.sample_recorder.write(sample_row(sample, force))
         self._last_sample = sample
         self._cycle_wall.append(time.perf_counter() - w0)
-        cause = self._check(data, frames, force)
+        cause = self._check(data, sample.wrench_fresh, force)
         if cause is not None:
             self._safety_stop(cause)
         return sample
@@ -656,11 +656,11 @@ class CanBackend(Backend):
     def last_sample(self) -> Sample:
         return self._last_sample
 
-    def _check(self, data: CycleData, frames: list[FtFrame], force_N: float) -> str | None:
+    def _check(self, data: CycleData, ft_fresh: bool, force_N: float) -> str | None:
         cause = self._check_drives(data)
         if cause is not None:
             return cause
-        return self._check_sensors(data, frames, force_N)
+        return self._check_sensors(data, ft_fresh, force_N)
 
     def _check_drives(self, data: CycleData) -> str | None:
         """EMCY, drive state and heartbeats of one cycle: why the rig must stop, or None."""
@@ -689,10 +689,11 @@ class CanBackend(Backend):
                         f"(none for {age * 1e3:.0f} ms > {timeout * 1e3:.0f} ms)")
         return None
 
-    def _check_sensors(self, data: CycleData, frames: list[FtFrame], force_N: float) -> str | None:
-        """F/T frames, camera and force limit of one cycle: why the rig must stop, or None."""
+    def _check_sensors(self, data: CycleData, ft_fresh: bool, force_N: float) -> str | None:
+        """F/T frames (`ft_fresh`: a valid one arrived this cycle), camera and force limit of one cycle: why the rig
+        must stop, or None."""
         cfg = self.config
-        if _valid(frames):
+        if ft_fresh:
             self._watch.last_ft_cycle = data.cycle
         silent_s = (data.cycle - self._watch.last_ft_cycle) * self.control_period_s
         if silent_s > cfg.ft_sensor.timeout_s + 1e-12:

@@ -82,7 +82,7 @@ class PalpateEnv(RigEnv):
         self._ensure_built()
         built = self._backend
         self._backend = self._backend_for(offset)
-        if built is not None and built is not self._backend and all(built is not b for b in self._backends.values()):
+        if built is not None and all(built is not b for b in self._backends.values()):
             built.close()  # the base's default backend, never used here (a CAN one would hold the bus)
         return super().reset(seed=seed, options=options)
 
