@@ -119,6 +119,12 @@ class Backend(abc.ABC):
         with_truth=False lets a simulation skip computing the ground truth (faster loops); hardware has none.
         """
 
+    def contact_force_truth_N(self) -> float | None:
+        """The true contact force on the knife along the tool axis (N, positive resists insertion) at the end
+        of the last `read()`: the `GroundTruth.contact_force_N` a `read(with_truth=True)` would have reported,
+        read without building the rest of the ground truth. None where the backend knows no truth (hardware)."""
+        return None
+
     @abc.abstractmethod
     def close(self) -> None:
         """Stop the motion and release the rig (drives disabled, files flushed)."""

@@ -24,8 +24,9 @@ recursive least squares per step) is skipped: the slave runs the estimator's dif
 model, F/T processor and Kalman fusion itself, exactly as ``RigEstimator.update`` does, so the fused
 force is the same number (``full_estimator=True`` runs ``RigEstimator.update`` instead). A loop that feeds back
 the ground truth needs no estimate: ``estimate_forces=False`` skips the current model, the F/T processing and
-the fusion (about a fifth of a period) and reports only the true force; the velocity still comes from the
-estimator's differentiator, so the loop runs the same trajectory.
+the fusion (about a fifth of a period) and reports only the true force, which it reads alone
+(``Backend.contact_force_truth_N``) instead of the whole ground truth (12-20 % of a period); the velocity still
+comes from the estimator's differentiator, so the loop runs the same trajectory.
 
 The linear model of the rig's slave for ``controllers.stability`` is built from the same ``RigParams`` and
 the simulation's own parts: :func:`rig_sampled_slave` is the sampled model the 1 kHz loop sees (the tool
@@ -76,8 +77,8 @@ class RigSlave:
         with_truth: read the backend's ground truth each step (simulation only; costs time).
         seed: seed of the backend's noise at each ``reset`` (incremented per reset), or None.
         full_estimator: run the full ``RigEstimator.update`` (with its stiffness fit) every step.
-        estimate_forces: False to report only the ground-truth force (fused, F/T and current-based forces None);
-            needs ``with_truth``.
+        estimate_forces: False to report only the ground-truth force (fused, F/T and current-based forces None),
+            read by ``Backend.contact_force_truth_N`` (``last_sample.truth`` is then None); needs ``with_truth``.
         approach_speed_m_s: speed of the move to the start position in ``reset`` (m/s).
     """
 
@@ -199,7 +200,9 @@ class RigSlave:
 
     # ------------------------------------------------------------------ internals
     def _read(self) -> SlaveReading:
-        sample = self.backend.read(with_truth=self.with_truth)
+        truth_only = not self.estimate_forces
+        # the truth-only path reads the one ground-truth number it reports, not the whole GroundTruth
+        sample = self.backend.read(with_truth=self.with_truth and not truth_only)
         self.last_sample = sample
         r = self.reading
         est = self.estimator
@@ -211,10 +214,15 @@ class RigSlave:
             # RigEstimator.update without the stiffness fit (same arithmetic, same order)
             pos = float(sample.encoder_counts[TOOL_AXIS]) * self._m_per_inc
             vel, acc = est.differentiator.step(pos)
-            if not self.estimate_forces:  # only the ground truth is reported
+            if truth_only:
                 r.position_m[0] = pos - self.offset_m
                 r.velocity_m_s[0] = vel
-                self._true_list[0] = sample.truth.contact_force_N
+                force = self.backend.contact_force_truth_N()
+                if force is None:  # a backend without ground truth: the force is missing, never stale
+                    r.force_true_N = None
+                else:
+                    self._true_list[0] = force
+                    r.force_true_N = self._true_list
                 return r
             fc = est.model.force_N(float(sample.motor_current_mA[TOOL_AXIS]) * 1e-3, vel, acc)
             ff = est.ft.force_N(sample.wrench) if (sample.wrench_fresh and est.tared) else math.nan

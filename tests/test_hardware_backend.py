@@ -84,6 +84,20 @@ def test_can_and_sim_backends_give_the_same_samples(tmp_path):
     assert i_can == pytest.approx(i_sim, rel=0.5)
 
 
+def test_emulated_truth_is_the_plants_and_hardware_has_none(tmp_path):
+    """With ``emulated_truth`` the CAN backend's one-number truth is the plant simulation's sample truth; without
+    it (as on hardware) there is none."""
+    b = CanBackend(RigParams(), record_dir=tmp_path / "rec", emulated_truth=True)
+    try:
+        b.reset(seed=0)
+        for s in drive(b, 60, t_command_s=0.0):
+            assert s.truth is not None and b.contact_force_truth_N() == s.truth.contact_force_N
+        b.emulated_truth = False
+        assert drive(b, 1)[0].truth is None and b.contact_force_truth_N() is None
+    finally:
+        b.close()
+
+
 def test_compact_pdo_map_bus_load():
     # SYNC (0 bytes) + per drive a 6-byte RPDO and an 8-byte TPDO, worst-case stuffing: 47 + 8n + (34 + 8n - 1) // 4
     bits = (47 + 8) + 2 * (47 + 48 + (34 + 48 - 1) // 4) + 2 * (47 + 64 + (34 + 64 - 1) // 4)

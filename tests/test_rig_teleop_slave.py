@@ -23,10 +23,11 @@ from controllers.teleop import (
     WaveVariableParams,
     label_stability,
 )
-from haptic_env.backend import AxisSetpoints, DriveMode
+from haptic_env.backend import AxisSetpoints, Backend, DriveMode
 from haptic_env.backends import make_backend
 from haptic_env.envs.base import estimator_calibration
 from haptic_env.params import RigParams
+from haptic_env.sim.backend import SimBackend
 from haptic_env.teleop_slave import (
     RigSlave,
     operating_indentation,
@@ -105,6 +106,19 @@ def test_slave_without_estimators_runs_the_same_loop_on_the_ground_truth(slave):
     assert r.force_fused_N is None and r.force_ft_N is None and r.force_current_N is None
     with pytest.raises(ValueError, match="estimate_forces=False needs with_truth"):
         RigSlave(make_backend("sim", RIG), estimator_calibration(RIG), with_truth=False, estimate_forces=False)
+
+
+def test_truth_only_slave_reports_a_missing_force_where_the_backend_knows_no_truth():
+    """On a backend without ground truth (hardware's `contact_force_truth_N` is None) the truth-only slave reports
+    no force, so the loop feeds zero force (and warns), never a stale or made-up one."""
+
+    class NoTruthBackend(SimBackend):
+        def contact_force_truth_N(self) -> float | None:
+            return Backend.contact_force_truth_N(self)
+
+    lean = RigSlave(NoTruthBackend(RIG), estimator_calibration(RIG), with_truth=True, seed=1, estimate_forces=False)
+    lean.reset([0.0])
+    assert lean.step([0.015]).force_true_N is None
 
 
 def test_reset_gives_up_on_a_silent_ft_sensor():

@@ -262,6 +262,7 @@ def test_read_keeps_time_and_truth_consistent_with_mujoco():
         b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, min(0.03, k * 2e-5), 0.0))
         s = b.read()
         assert s.t_s == d.time and b.ft.next_sample_s > d.time
+        assert b.contact_force_truth_N() == s.truth.contact_force_N  # the one-number accessor, the same number
         if s.wrench_fresh:
             n_fresh += 1
             assert d.time - rig.control_period_s < s.wrench_t_s <= d.time

@@ -656,6 +656,12 @@ class CanBackend(Backend):
     def last_sample(self) -> Sample:
         return self._last_sample
 
+    def contact_force_truth_N(self) -> float | None:
+        """The emulated rig's true contact force (N) with ``emulated_truth``; None on hardware."""
+        if self.emulated_truth and self.rig_emulator is not None:
+            return self.rig_emulator.plant.sim.contact_force_truth_N()
+        return None
+
     def _check(self, data: CycleData, ft_fresh: bool, force_N: float) -> str | None:
         cause = self._check_drives(data)
         if cause is not None:

@@ -230,6 +230,11 @@ class SimBackend(Backend):
             axis_position_m=pos, axis_velocity_m_s=vel, wrench_true=self._true_wrench(d), in_contact=ncon > 0,
         )
 
+    def contact_force_truth_N(self) -> float | None:
+        if self._rm is None:
+            raise RuntimeError("SimBackend.contact_force_truth_N called before reset()")
+        return self._sensordata.item(self._contact_adr + 1)  # what ground_truth() reports as contact_force_N
+
     def _columns_view(self) -> np.ndarray:
         """The columns' displacements (m): a view of qpos when they are contiguous, else a copy."""
         rm = self._rm
