@@ -232,14 +232,24 @@ def test_sensor_models_equal_their_formulas():
     ft.reset(np.random.default_rng(5))
     rng = np.random.default_rng(6)
     bias = ft.bias.copy()
-    for _ in range(300):
+    p = rig.ft_sensor
+    noise_rng = np.random.default_rng(5)  # the draws of reset (bias, clock phase), then the noise blocks
+    noise_rng.normal(size=6)
+    noise_rng.uniform()
+    noise = np.array([p.force_noise_N] * 3 + [p.torque_noise_Nm] * 3) * noise_rng.normal(size=(1024, 6))
+    drift = ft.drift_per_sample * noise_rng.normal(size=(1024, 6))
+    n_over = 0
+    for k in range(300):
         w = rng.normal(0, 30.0, 6) * np.array([1, 1, 1, 0.02, 0.02, 0.02])
         out = ft.sample(w).copy()
-        k = ft._k - 1  # the noise row this sample used
-        bias = bias + ft._drift[k]
-        raw = ft.crosstalk @ w + bias + ft._noise[k]
-        np.testing.assert_array_equal(out, np.clip(raw, -ft.range, ft.range))
+        bias = bias + drift[k]
+        raw = ft.crosstalk @ w + bias + noise[k]
+        # the model sums the crosstalk row in Python, numpy's matmul in its own order: equal to rounding
+        np.testing.assert_allclose(out, np.clip(raw, -ft.range, ft.range), rtol=1e-14, atol=1e-14)
         assert bool(ft.last_status & FT_STATUS_OVERRANGE) == bool((np.abs(raw) > ft.range).any())
+        n_over += bool(ft.last_status)
+    np.testing.assert_array_equal(ft.bias, bias)
+    assert 0 < n_over < 300  # both branches ran
     cr = CurrentReadout(rig.drive)
     cr.reset(np.random.default_rng(7))
     noise = np.random.default_rng(7).normal(0.0, cr.noise_mA, size=(1024, 2))

@@ -82,16 +82,22 @@ class FTSensorModel:
         self.rng = rng
         sheet = np.random.default_rng(p.crosstalk_seed)
         self.crosstalk = np.eye(6) + sheet.uniform(-p.crosstalk_max, p.crosstalk_max, size=(6, 6)) * (1 - np.eye(6))
-        self.bias = rng.normal(0.0, 1.0, size=6) * np.array([p.bias_force_N] * 3 + [p.bias_torque_Nm] * 3)
+        self._rows = self.crosstalk.tolist()
+        self._bias = (rng.normal(0.0, 1.0, size=6) * np.array([p.bias_force_N] * 3 + [p.bias_torque_Nm] * 3)).tolist()
         self.phase_s = rng.uniform(0.0, self.period_s)  # the sensor's clock is not aligned to the bus
         self.next_sample_s = self.phase_s
         self.last = np.zeros(6)
         self.last_t_s = -math.inf
         self.last_status = 0
         self.n_samples = 0
-        self._noise = np.empty((0, 6))
-        self._drift = np.empty((0, 6))
+        self._noise: list[list[float]] = []  # rows of white noise, one per sample (N, N m)
+        self._drift: list[list[float]] = []  # rows of the bias's random-walk steps
         self._k = 0
+
+    @property
+    def bias(self) -> np.ndarray:
+        """The bias the next sample starts from (float[6]: N, N m)."""
+        return np.array(self._bias)
 
     def due(self, t_s: float) -> bool:
         """True when the sensor takes a sample at or before time t_s."""
@@ -101,23 +107,26 @@ class FTSensorModel:
         """Take the due sample of the true wrench [Fx Fy Fz Mx My Mz]; returns the reading."""
         k = self._k
         if k >= len(self._noise):
-            self._noise = self.noise_std * self.rng.normal(size=(NOISE_BLOCK, 6))
-            self._drift = self.drift_per_sample * self.rng.normal(size=(NOISE_BLOCK, 6))
+            self._noise = (self.noise_std * self.rng.normal(size=(NOISE_BLOCK, 6))).tolist()
+            self._drift = (self.drift_per_sample * self.rng.normal(size=(NOISE_BLOCK, 6))).tolist()
             k = 0
-        self.bias += self._drift[k]
-        # raw = C w + b + n, in place (the same operations in the same order)
-        raw = self.crosstalk @ wrench_true
-        raw += self.bias
-        raw += self._noise[k]
         self._k = k + 1
-        # |raw| > range on plain floats (6 channels); the clip to [-range, range] only when a channel is over
+        # saturate(C w + b + n) on plain floats: six channels cost less in Python than numpy's per-call overhead,
+        # and the sample runs at 800 Hz inside the physics loop
+        w0, w1, w2, w3, w4, w5 = wrench_true.tolist()
+        bias, drift, noise = self._bias, self._drift[k], self._noise[k]
+        out = [0.0] * 6
         over = False
-        for v, r in zip(raw.tolist(), self._range_list, strict=True):
-            if v > r or v < -r:
-                over = True
-                break
-        if over:
-            np.clip(raw, -self.range, self.range, out=raw)
+        for i, (c, r) in enumerate(zip(self._rows, self._range_list, strict=True)):
+            b = bias[i] + drift[i]
+            bias[i] = b
+            v = (c[0] * w0 + c[1] * w1 + c[2] * w2 + c[3] * w3 + c[4] * w4 + c[5] * w5) + b + noise[i]
+            if v > r:
+                v, over = r, True
+            elif v < -r:
+                v, over = -r, True
+            out[i] = v
+        raw = np.array(out)
         self.last = raw
         self.last_status = FT_STATUS_OVERRANGE if over else 0
         self.last_t_s = self.next_sample_s
