@@ -40,6 +40,10 @@ def baseline_for(env_id: str):
     raise ValueError(f"no scripted baseline for {env_id!r}")
 
 
+#: first episode seed of an evaluation: apart from the seeds training resets with (see the module docstring)
+DEFAULT_SEED = 1000
+
+
 def run_episodes(env: gym.Env, act, seeds: list[int], reset_agent=None, bar: tqdm | None = None) -> list[dict]:
     """Run one episode per seed with `act(env, obs) -> action`; returns per-episode records."""
     episodes = []
@@ -106,7 +110,7 @@ def plot(policy: list[dict], baseline: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def evaluate(model_path: Path, episodes: int, out: Path, seed: int = 0) -> dict:
+def evaluate(model_path: Path, episodes: int, out: Path, seed: int = DEFAULT_SEED) -> dict:
     from stable_baselines3 import PPO, SAC
 
     model_path = Path(model_path)
@@ -134,7 +138,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser = base_parser(__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, required=True)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.set_defaults(seed=1000)
+    parser.set_defaults(seed=DEFAULT_SEED)
     args = parser.parse_args(argv)
     summary = evaluate(args.model, 5 if args.quick else args.episodes, args.out, args.seed)
     print_table(f"evaluate {summary['env_id']} -> {args.out}", [(k, v) for k, v in summary.items()])
