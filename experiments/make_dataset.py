@@ -31,8 +31,8 @@ from tqdm import tqdm
 
 from experiments.common import base_parser, prepare_out, print_table, write_summary
 from haptic_env.params import RigParams, phantom_preset
-from haptic_env.sim.backend import rig_model
 from haptic_env.sim.deformation import deformation_pct
+from haptic_env.sim.model import RigModel
 from haptic_env.sim.posing import pose_axes
 from haptic_env.sim.randomisation import ViewApplier, ViewRandomisation, degrade_image, draw_view
 from vision.classes import CLASS_NAMES, class_from_knife_position_m
@@ -57,7 +57,9 @@ def render_phantom_images(phantom: str, positions_m: np.ndarray, regime: ViewRan
                           rng: np.random.Generator, resolution_px: int, bar: tqdm) -> list[dict]:
     """Images and labels of one phantom at the given knife positions (visited in ascending order)."""
     rig = RigParams().with_phantom(phantom_preset(phantom))
-    rm = rig_model(rig)
+    # a private model: the draws write lights, materials and the camera into it, and the process's cached model
+    # (every SimBackend of this rig shares it) must stay nominal, also as the next split's nominal view
+    rm = RigModel.build(rig)
     model = rm.model
     data = mujoco.MjData(model)
     applier = ViewApplier(model, rig.phantom.n_columns)
@@ -70,6 +72,7 @@ def render_phantom_images(phantom: str, positions_m: np.ndarray, regime: ViewRan
             pose_axes(rm, data, x, 0.0)
             draw = draw_view(rng, regime, rig.phantom.colour_rgba)
             applier.apply(draw)
+            mujoco.mj_forward(model, data)  # the camera's and the light's world poses follow this draw's
             renderer.update_scene(data, camera="top")
             image = degrade_image(renderer.render(), draw, rng)
             force, _ = rm.knife_contact_force(data)

@@ -1,6 +1,6 @@
 """The vision model the environments use: the shipped default, or a user's own.
 
-The default lives in `haptic_env/assets/vision_default/` (state_dicts plus metadata, a few hundred kB),
+The default lives in `haptic_env/assets/vision_default/` (state_dicts and their ONNX exports plus metadata, about 2 MB),
 trained on images this project renders. Reproduce it with:
 
     python -m experiments.make_dataset --out runs/vision_data --n 1500 --seed 0
