@@ -35,6 +35,6 @@ def load_deformation_estimator(model: str | Path = "default"):
         raise FileNotFoundError(f"vision model folder {path} not found; build the default with: {REPRODUCE}")
     # ONNX Runtime runs these small CNNs about twice as fast as torch on one CPU thread; the exports sit
     # beside the state_dicts (train_vision writes both) and give the same outputs (tested in vision)
-    if list(path.glob("*.onnx")):
+    if DeformationEstimator.has_onnx(path):  # exports of these weights, as the metadata records them
         return DeformationEstimator.load(path, backend="onnx")
     return DeformationEstimator.load(path)

@@ -148,6 +148,31 @@ def test_save_load_and_onnx_round_trips(estimator, trained, tmp_path):
     assert np.allclose(via_onnx["deformation_pct"], ref["deformation_pct"], atol=1e-3)
 
 
+def test_saving_other_weights_over_an_export_never_leaves_the_old_onnx_in_use(estimator, trained, tmp_path):
+    """Saving new weights into a folder that holds an earlier ONNX export drops that export: loading gives the
+    new networks (through torch until they are exported), never the old ones."""
+    from haptic_env.vision_model import load_deformation_estimator
+
+    imgs = trained["te"]["images"][:8]
+    estimator.save(tmp_path)
+    estimator.export_onnx(tmp_path)
+    assert DeformationEstimator.has_onnx(tmp_path)
+    retrained = tmp_path / "retrained"  # other weights: the same networks, perturbed
+    estimator.save(retrained)
+    g = torch.Generator().manual_seed(0)
+    state = torch.load(retrained / "classifier.pt", weights_only=True)
+    torch.save({k: v + 0.3 * torch.randn(v.shape, generator=g) if v.is_floating_point() and "running" not in k else v
+                for k, v in state.items()}, retrained / "classifier.pt")
+    other = DeformationEstimator.load(retrained)
+    want = other.predict_batch(imgs)["probabilities"]
+    assert not np.allclose(want, estimator.predict_batch(imgs)["probabilities"], atol=1e-4)
+    other.save(tmp_path)
+    assert not DeformationEstimator.has_onnx(tmp_path) and not (tmp_path / "classifier.onnx").exists()
+    loaded = load_deformation_estimator(tmp_path)
+    assert loaded.backend == "torch"
+    np.testing.assert_allclose(loaded.predict_batch(imgs)["probabilities"], want, atol=1e-6)
+
+
 @pytest.mark.parametrize(
     ("image", "error", "match"),
     [

@@ -248,15 +248,24 @@ class DeformationEstimator:
         model_dir.mkdir(parents=True, exist_ok=True)
         for kind, spec in self.specs.items():
             torch.save(spec.module.state_dict(), model_dir / f"{kind}.pt")
+            stale = model_dir / f"{kind}.onnx"
+            if stale.exists():  # an export of other weights: only export_onnx writes (and records) these ones'
+                stale.unlink()
         meta = self.metadata()
         if extra:
             meta["training"] = extra
-        for kind in self.specs:
-            if (model_dir / f"{kind}.onnx").exists():
-                meta["models"][kind]["onnx"] = f"{kind}.onnx"
         (model_dir / METADATA_FILE).write_text(json.dumps(meta, indent=2))
         self.model_dir = model_dir
         return model_dir / METADATA_FILE
+
+    @staticmethod
+    def has_onnx(model_dir: str | Path) -> bool:
+        """True when `model_dir`'s metadata records an ONNX export (`export_onnx`) of every network it holds."""
+        path = Path(model_dir) / METADATA_FILE
+        if not path.exists():
+            return False
+        models = json.loads(path.read_text()).get("models", {})
+        return bool(models) and all("onnx" in m and (Path(model_dir) / m["onnx"]).exists() for m in models.values())
 
     def export_onnx(self, model_dir: str | Path | None = None, opset: int = 17) -> list[Path]:
         """Export every network to `model_dir`/{kind}.onnx (dynamic batch; inputs 'image' and, for the
