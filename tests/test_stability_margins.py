@@ -217,3 +217,90 @@ def test_wave_model_drift_mode_is_marginal_not_unstable():
         assert nyquist_stability(model).stable
     assert delay_margin(model).critical_delay_s == math.inf
     assert delay_margin_nyquist(model).critical_delay_s == math.inf
+
+
+def _pp_model(hand):
+    from controllers.stability import LinearEnvironment
+    from controllers.teleop import PositionPositionParams
+
+    return linear_model(PositionPositionParams(kp_N_per_m=200.0, kd_Ns_per_m=2.0), DEV, hand, LinearEnvironment(KE),
+                        None)
+
+
+def test_critical_gain_counts_the_real_root_through_s_0_of_a_position_position_loop():
+    """P-P with a hand: L0(0) = -0.5 < 0, so 1 + g L0 has a real root at s = 0 (z = 1) at g = 2 whatever the
+    delay. Oracle: the closed-loop poles of g L0 (python-control's feedback), stable at 1.9, a real pole in the
+    right half plane at 2.1; every critical-gain function must give 2, not a phase crossover's larger gain."""
+    from controllers.stability import critical_gain_curve, sampled_critical_gains
+
+    model = _pp_model(HandImpedance())
+    l0 = model.loop()
+    assert float(np.real(l0(0.0))) == pytest.approx(-0.5, rel=1e-9)
+    assert np.max(ct.feedback(1.9 * l0, 1).poles().real) < 0
+    worst = ct.feedback(2.1 * l0, 1).poles()
+    assert np.max(worst.real) > 0 and abs(worst[np.argmax(worst.real)].imag) < 1e-9
+    dt = 1e-3
+    got = [critical_gain(model, 0.0).critical_gain_factor, critical_gain(model, 0.05).critical_gain_factor,
+           critical_gain_pade(model, 2, 0.05).critical_gain_factor, sampled_margins(model, dt, 0).gain_margin,
+           *sampled_critical_gains(model, dt, np.array([0, 50])), *critical_gain_curve(model, np.array([0.0, 0.05]))]
+    np.testing.assert_allclose(got, 2.0, rtol=1e-9)
+    assert not nyquist_stability(model, 0.05, 2.1).stable and nyquist_stability(model, 0.05, 1.9).stable
+
+
+def test_sampled_margins_leave_out_the_drift_mode_at_z_1():
+    """P-P without a hand: L_d(1) = -1, a closed-loop root at z = 1 for every delay (drift), marginal. The critical
+    round trip is where another root leaves the unit circle. Oracle: eigenvalues of the sampled loop closed around a
+    chain of n unit delays, the root at z = 1 left out: inside at n = 142, outside at n = 143."""
+    model = _pp_model(HandImpedance.absent())
+    dt = 1e-3
+    ld = ct.ss(model.loop_discrete_ss(dt))
+    a, b, c, d = (np.asarray(x, dtype=float) for x in (ld.A, ld.B, ld.C, ld.D))
+    assert d.item() == 0.0
+
+    def largest_other_root(n: int) -> float:
+        nx = a.shape[0]
+        acl = np.zeros((nx + n, nx + n))
+        acl[:nx, :nx] = a
+        acl[nx, :nx] = c[0]
+        for i in range(1, n):
+            acl[nx + i, nx + i - 1] = 1.0
+        acl[:nx, nx + n - 1:] = -b
+        z = np.linalg.eigvals(acl)
+        return float(np.max(np.abs(np.delete(z, np.argmin(np.abs(z - 1.0))))))
+
+    assert largest_other_root(142) < 1.0 < largest_other_root(143)
+    sm = sampled_margins(model, dt)
+    assert 142.0 < sm.critical_delay_samples < 143.0
+    assert sm.gain_margin > 1.0 and math.isfinite(sampled_margins(model, dt, 10).phase_margin_deg)
+
+
+def test_pade_critical_gain_skips_the_loops_own_imaginary_axis_poles():
+    """L0 = 2 (s + 1) / (s^2 + 4) with T = 0.3 s: python-control reports gm ~ 0 at the undamped pole (w = 2),
+    which is no crossover. Oracle: the closed loop with a 12th-order Pade delay, stable at 0.99 g*, unstable at
+    1.01 g*, with g* from the exact method."""
+    s = ct.tf("s")
+    l0 = 2 * (s + 1) / (s**2 + 4)
+    t = 0.3
+    g = critical_gain(l0, t).critical_gain_factor
+    pade = ct.tf(*ct.pade(t, 12))
+    for factor, stable in ((0.99, True), (1.01, False)):
+        poles = ct.feedback(factor * g * l0 * pade, 1).poles()
+        assert (np.max(poles.real) < 0) == stable
+    assert critical_gain_pade(l0, 8, t).critical_gain_factor == pytest.approx(g, rel=1e-6)
+
+
+def test_crossovers_far_below_the_loops_poles_are_found():
+    """L0 = 1 / (s (s + 100)) crosses |L0| = 1 at 0.01 rad/s, 1e-4 of its pole. Closed forms: T* = (pi/2 - atan(wc /
+    100)) / wc; at delay T the phase crossover solves pi/2 - atan(w/100) - w T = 0 and g* = w sqrt(w^2 + 100^2).
+    Sampled: P-F with kf = 2e-4 crosses over at 0.05 rad/s, below the linear grid's first point."""
+    s = ct.tf("s")
+    l0 = 1 / (s * (s + 100))
+    wc = brentq(lambda w: w * math.hypot(w, 100.0) - 1.0, 1e-6, 1.0)
+    t_star = (math.pi / 2 - math.atan(wc / 100)) / wc
+    assert delay_margin_nyquist(l0).critical_delay_s == pytest.approx(t_star, rel=1e-6)
+    for t in (100.0, 1000.0):
+        w = brentq(lambda w, t=t: math.pi / 2 - math.atan(w / 100) - w * t, 1e-9, math.pi / 2 / t)
+        assert critical_gain(l0, t).critical_gain_factor == pytest.approx(w * math.hypot(w, 100.0), rel=1e-6)
+    slow = pf_model(kf=2e-4)
+    cont = delay_margin(slow).critical_delay_s
+    assert sampled_margins(slow, 1e-3).critical_delay_s == pytest.approx(cont, rel=1e-3)

@@ -186,13 +186,26 @@ def _loop_and_delay(loop: LoopLike, delay_s: float | None) -> tuple[_Loop, ct.Tr
     return lss, l0, require_nonnegative("margins", "delay_s", t)
 
 
+def _low_end(response, lo: float) -> float:
+    """Lower ``lo`` (rad/s) while |L| is below 2 there and still grows toward w = 0 (an integrator): a gain
+    crossover may lie below it. ``response(w)`` gives L at the frequencies w."""
+    for _ in range(12):
+        a, b = np.abs(response(np.array([lo, 0.1 * lo])))
+        if not (a < 2.0 and b > 1.5 * a):
+            break
+        lo *= 0.1
+    return lo
+
+
 def _frequency_span(lp: _Loop, gain: float = 1.0) -> tuple[float, float]:
-    """Frequencies (rad/s) bracketing the loop's dynamics. Above ``hi`` |g L0| stays below 1, so the
+    """Frequencies (rad/s) bracketing the loop's dynamics. Below ``lo`` |g L0| is at its low-frequency
+    asymptote above any gain crossover; above ``hi`` |g L0| stays below 1, so the
     delayed curve 1 + g L0 e^{-jwT} stays in a disc around 1 that excludes the origin: no encirclement
     can happen there and the contour can stop."""
     mags = np.abs(lp.poles)
     mags = mags[mags > 1e-12]
     lo = 1e-3 * (mags.min() if mags.size else 1.0)
+    lo = _low_end(lambda w: gain * lp(1j * w), lo)
     hi = max(1e2 * (mags.max() if mags.size else 1.0), 10.0 * lo)
     threshold = max(0.5, 0.5 * (1.0 + abs(gain * lp.d))) / gain
     for _ in range(40):
@@ -406,12 +419,43 @@ def delay_margin_pade(loop: LoopLike, order: int, rel_tol: float = 1e-9) -> Dela
     return DelayMargin(float(t), exact.crossover_rad_s, exact.phase_margin_deg, "pade", order, float(err))
 
 
+def _is_drift_mode(lp: _Loop, point: complex) -> bool:
+    """L = -1 at the static point (s = 0, or z = 1 sampled) without a pole there: a closed-loop root there at the
+    nominal gain for every delay (the drift mode; marginal, see `nyquist_stability`)."""
+    scale = max(1.0, float(np.max(np.abs(lp.poles)))) if lp.poles.size else 1.0
+    if lp.poles.size and np.min(np.abs(lp.poles - point)) <= 1e-12 * scale:
+        return False
+    with np.errstate(all="ignore"):
+        v = complex(lp(np.array([point], dtype=complex))[0])
+    return abs(v + 1.0) < 1e-9
+
+
+def _static_critical_gain(lp: _Loop, point: complex) -> float:
+    """Gain factor g at which 1 + g L(point) = 0 at the loop's static point (s = 0, or z = 1 sampled): a real
+    closed-loop root crossing there whatever the delay, which no phase crossover at w > 0 shows. -1 / L when
+    L is finite, real and negative there; inf otherwise (no static crossing, or an integrator). L = -1 is
+    the drift mode at the nominal gain (marginal, see `nyquist_stability`), not a crossing."""
+    scale = max(1.0, float(np.max(np.abs(lp.poles)))) if lp.poles.size else 1.0
+    if lp.poles.size and np.min(np.abs(lp.poles - point)) <= 1e-12 * scale:
+        return float("inf")
+    with np.errstate(all="ignore"):
+        v = complex(lp(np.array([point], dtype=complex))[0])
+    if not (math.isfinite(v.real) and math.isfinite(v.imag)) or abs(v.imag) > 1e-9 * max(1.0, abs(v)):
+        return float("inf")
+    if v.real >= 0 or abs(v.real + 1.0) < 1e-9:
+        return float("inf")
+    return -1.0 / v.real
+
+
 def critical_gain(loop: LoopLike, delay_s: float | None = None) -> GainMargin:
     """Exact critical gain factor at round-trip delay T: min over phase crossovers of the delayed loop
-    L0(jw) e^{-jwT} (Im = 0, Re < 0) of -1 / Re. For a biproper L0 (wave variables) with a delay, a
-    factor 1 / |L0(inf)| at a very high frequency is the neutral-type limit of the delayed loop."""
+    L0(jw) e^{-jwT} (Im = 0, Re < 0) of -1 / Re, and over the static point: -1 / L0(0) when L0(0) < 0 (a real
+    root through s = 0 at any delay; L0(0) = -1, the drift mode, excepted). For a biproper L0 (wave variables)
+    with a delay, a factor 1 / |L0(inf)| at a very high frequency is the neutral-type limit of the delayed loop."""
     lp, _, t = _loop_and_delay(loop, delay_s)
     lo, hi = _frequency_span(lp)
+    if t > 0:
+        lo = min(lo, 0.1 / t)  # the delay's phase crossovers reach down to about (pi / 2) / T
     n = 20000 if t == 0 else int(min(400000, max(20000, 40 * hi * t)))
     w = np.unique(np.concatenate([np.logspace(np.log10(lo), np.log10(hi), 20000), np.linspace(lo, hi, n)]))
 
@@ -422,12 +466,24 @@ def critical_gain(loop: LoopLike, delay_s: float | None = None) -> GainMargin:
     idx = np.flatnonzero(
         (np.sign(val.imag[1:]) != np.sign(val.imag[:-1])) & (val.real[1:] + val.real[:-1] < 0)
     )
+    # refine the crossings in the order of their gain interpolated on the grid, and stop once the estimate is
+    # well above the best refined one (a long delay has one crossing per 2 pi / T rad/s)
+    f = val.imag[idx] / (val.imag[idx] - val.imag[idx + 1])
+    re_grid = val.real[idx] + f * (val.real[idx + 1] - val.real[idx])
+    with np.errstate(divide="ignore"):
+        estimate = np.where(re_grid < 0, -1.0 / re_grid, np.inf)
     best, w_best = float("inf"), float("nan")
-    for i in idx:
+    for j in np.argsort(estimate, kind="stable"):
+        if estimate[j] > 1.1 * best:
+            break
+        i = idx[j]
         x = brentq(lambda v: lt(v).imag, w[i], w[i + 1], xtol=1e-14)
         re = lt(x).real
         if re < 0 and -1.0 / re < best:
             best, w_best = -1.0 / re, x
+    g0 = _static_critical_gain(lp, 0j)  # a real root through s = 0 (L0(0) < 0: P-P, 4-channel)
+    if g0 < best:
+        best, w_best = g0, 0.0
     return GainMargin(best, w_best, t, "nyquist")
 
 
@@ -436,22 +492,30 @@ def critical_gain_pade(loop: LoopLike, order: int, delay_s: float | None = None)
     its error relative to :func:`critical_gain`."""
     if not (isinstance(order, int) and order >= 1):
         raise ValueError(f"critical_gain_pade: order must be a positive integer, got {order!r}")
-    _, l0, t = _loop_and_delay(loop, delay_s)
+    lp, l0, t = _loop_and_delay(loop, delay_s)
     gm, _, _, wpc, _, _ = ct.stability_margins(l0 * _pade_tf(t, order), returnall=True)
     gm = np.atleast_1d(np.asarray(gm, dtype=float))
     wpc = np.atleast_1d(np.asarray(wpc, dtype=float))
     keep = np.isfinite(gm) & (gm > 0) & (wpc > 1e-9)
+    axis = lp.poles[np.abs(lp.poles.real) <= 1e-9 * np.maximum(1.0, np.abs(lp.poles))]
+    if axis.size:
+        # python-control reports gm ~ 0 at a pole of L0 on the imaginary axis (|L0| is infinite there): that is
+        # no phase crossover of the loop, whose crossings there the exact method counts by continuity
+        keep &= np.min(np.abs(wpc[:, None] - np.abs(axis.imag)[None, :]), axis=1) > 1e-6 * np.maximum(1.0, wpc)
+    # the Pade factor is 1 at s = 0, so a static crossing is the same as the exact one
+    g0 = _static_critical_gain(lp, 0j)
     exact = critical_gain(loop, t)
-    if not np.any(keep):
+    if not np.any(keep) and not math.isfinite(g0):
         return GainMargin(float("inf"), float("nan"), t, "pade", order, float("inf"))
-    i = int(np.argmin(np.where(keep, gm, np.inf)))
-    g = float(gm[i])
+    gms = np.where(keep, gm, np.inf)
+    i = int(np.argmin(gms))
+    g, w_g = (float(gms[i]), float(wpc[i])) if gms[i] <= g0 else (g0, 0.0)
     err = (
         (g - exact.critical_gain_factor) / exact.critical_gain_factor
         if math.isfinite(exact.critical_gain_factor)
         else float("nan")
     )
-    return GainMargin(g, float(wpc[i]), t, "pade", order, float(err))
+    return GainMargin(g, w_g, t, "pade", order, float(err))
 
 
 @dataclass(frozen=True)
@@ -465,7 +529,10 @@ class SampledMargins:
             every whole delay below it is stable (with several crossovers, stable windows may follow).
         critical_delay_s: the same in seconds.
         crossover_rad_s: gain crossover where it happens (rad/s).
-        phase_margin_deg: phase margin at ``delay_samples`` (deg, in (-180, 180]; negative: unstable).
+        phase_margin_deg: phase margin at ``delay_samples`` (deg, wrapped to (-180, 180]): for a loop that is
+            stable without delay and crosses over once with a lagging phase, negative means unstable; a
+            crossover with a leading phase (P-P without a hand) can show a negative value on a stable loop,
+            so ``critical_delay_samples`` is the test of stability.
         gain_margin: critical gain factor at ``delay_samples``.
         loop: L_d(z) z^-n as a discrete TransferFunction (built from the state space; evaluate
             margins from the model rather than from this polynomial form when poles cluster at z = 1).
@@ -479,6 +546,19 @@ class SampledMargins:
     phase_margin_deg: float
     gain_margin: float
     loop: ct.TransferFunction
+
+
+def _sampled_grid(response, dt: float, n_grid: int, delay_samples: int) -> np.ndarray:
+    """``n_grid`` points of (0, pi/dt] (rad/s), with a logarithmic part below the first one where a crossover
+    can lie there: an integrator's gain crossover, or the phase crossovers of a long delay (about
+    (pi / 2) / (n dt))."""
+    w = np.linspace(np.pi / dt / n_grid, np.pi / dt, n_grid)
+    lo = _low_end(response, w[0])
+    if delay_samples:
+        lo = min(lo, 0.1 / (delay_samples * dt))
+    if lo < w[0]:
+        w = np.concatenate([np.logspace(np.log10(lo), np.log10(w[0]), 2000, endpoint=False), w])
+    return w
 
 
 def sampled_margins(
@@ -512,11 +592,19 @@ def sampled_margins(
     def h(w: np.ndarray, extra: float = 0.0) -> np.ndarray:
         return lp(np.exp(1j * w * dt)) * np.exp(-1j * w * dt * extra)
 
-    if np.any(np.abs(lp.closed_loop_poles()) >= 1.0 - 1e-12):
+    roots = lp.closed_loop_poles()
+    drift = _is_drift_mode(lp, 1.0 + 0j)
+    if drift:
+        # L_d(1) = -1: a closed-loop root at z = 1 for every delay, the drift mode, marginal as in
+        # `nyquist_stability`; it is left out of the test, and so is the |L_d| = 1 it gives at w -> 0
+        roots = np.delete(roots, int(np.argmin(np.abs(roots - 1.0))))
+    if np.any(np.abs(roots) >= 1.0 - 1e-12):
         return SampledMargins(dt, delay_samples, 0.0, 0.0, float("nan"), float("nan"), 0.0, lz)
-    w = np.linspace(np.pi / dt / n_grid, np.pi / dt, n_grid)
+    w = _sampled_grid(lambda x: h(x), dt, n_grid, delay_samples)
     mag = np.abs(h(w)) - 1.0
     idx = np.flatnonzero(np.sign(mag[1:]) != np.sign(mag[:-1]))
+    if drift:
+        idx = idx[w[idx] > 10.0 * w[0]]
     best_n, best_w = float("inf"), float("nan")
     for i in idx:
         x = brentq(lambda v: abs(h(np.array([v]))[0]) - 1.0, w[i], w[i + 1], xtol=1e-13)
@@ -540,6 +628,7 @@ def sampled_margins(
     if hv[-1].imag == 0 or abs(hv[-1].imag) < 1e-12 * abs(hv[-1]):
         if hv[-1].real < 0:
             gm = min(gm, -1.0 / hv[-1].real)
+    gm = min(gm, _static_critical_gain(lp, 1.0 + 0j))  # a real root through z = 1 (L_d(1) < 0)
     return SampledMargins(dt, delay_samples, best_n, best_n * dt, best_w, pm, gm, lz)
 
 
@@ -581,7 +670,7 @@ def sampled_critical_gains(
     if not isinstance(loop, TeleopLinearModel):
         raise TypeError(f"sampled_critical_gains: loop must be a TeleopLinearModel, got {type(loop).__name__}")
     lp = _Loop(loop.loop_discrete_ss(dt))
-    w = np.linspace(np.pi / dt / n_grid, np.pi / dt, n_grid)
+    w = _sampled_grid(lambda x: lp(np.exp(1j * x * dt)), dt, n_grid, int(n_arr.max()) if n_arr.size else 0)
     base = lp(np.exp(1j * w * dt))
     out = np.full(n_arr.size, np.inf)
     for i, n in enumerate(n_arr):
@@ -594,4 +683,4 @@ def sampled_critical_gains(
             neg = re_x < 0
             if np.any(neg):
                 out[i] = float(np.min(-1.0 / re_x[neg]))
-    return out
+    return np.minimum(out, _static_critical_gain(lp, 1.0 + 0j))  # a real root through z = 1, at every delay
