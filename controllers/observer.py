@@ -17,8 +17,13 @@ class TrackingObserver:
         if not (bandwidth_Hz > 0 and dt_s > 0 and damping > 0):
             raise ValueError(f"bandwidth_Hz, dt_s and damping must be positive, got {bandwidth_Hz}, {dt_s}, {damping}")
         wn = 2.0 * math.pi * bandwidth_Hz
-        if wn * dt_s > 1.0:
-            raise ValueError(f"observer bandwidth_Hz={bandwidth_Hz} is too high for dt_s={dt_s}")
+        x = wn * dt_s
+        # the sampled error dynamics z^2 - (2 - 2 zeta x) z + (1 - 2 zeta x + x^2) (forward Euler, x = wn dt) are
+        # stable only for x < 2 zeta (and, by Jury's test, x^2 - 4 zeta x + 4 > 0 and x^2 - 2 zeta x + 2 > 0)
+        if x > 1.0 or not (x < 2.0 * damping and x * x - 4.0 * damping * x + 4.0 > 0 and
+                           x * x - 2.0 * damping * x + 2.0 > 0):
+            raise ValueError(f"observer bandwidth_Hz={bandwidth_Hz} with damping={damping} is too high for "
+                             f"dt_s={dt_s} (wn dt = {x:.3g}: needs <= 1 and a stable sampled loop)")
         self.l1 = 2.0 * damping * wn
         self.l2 = wn * wn
         self.dt_s = dt_s

@@ -45,8 +45,13 @@ class PID:
         if self.derivative_filter_s < 0:
             raise ValueError(f"PID.derivative_filter_s must be >= 0, got {self.derivative_filter_s!r}")
         if self.tracking_time_s is None:
-            ti = self.kp / self.ki if self.ki > 0 else 1.0
-            self.tracking_time_s = max(math.sqrt(ti * (self.kd / self.kp if self.kp > 0 else 0.0)), 0.5 * ti)
+            if self.kp > 0:
+                ti = self.kp / self.ki if self.ki > 0 else 1.0
+                self.tracking_time_s = max(math.sqrt(ti * self.kd / self.kp), 0.5 * ti)
+            else:  # a pure integrator has no Ti: bleed the excess off within one sample
+                self.tracking_time_s = self.dt_s
+        elif not (math.isfinite(self.tracking_time_s) and self.tracking_time_s > 0):
+            raise ValueError(f"PID.tracking_time_s must be positive, got {self.tracking_time_s!r}")
         self.reset()
 
     def reset(self, integral: float = 0.0) -> None:

@@ -83,3 +83,38 @@ def test_pid_rejects_bad_gains():
         PID(kp=-1.0)
     with pytest.raises(ValueError, match="dt_s"):
         PID(kp=1.0, dt_s=0.0)
+
+
+def test_pure_integral_pid_with_back_calculation_saturates_and_recovers():
+    """kp = 0 has no Ti for the default tracking time: the integrator is bled to the limit within a sample, so the
+    controller leaves saturation on the second sample of a reversed error, as a clamped one does (the oracle: the
+    same outputs while saturated, since the clamp stops integrating at the limit too)."""
+    back = PID(kp=0.0, ki=10.0, output_limit=1.0, anti_windup="backcalc")
+    clamp = PID(kp=0.0, ki=10.0, output_limit=1.0, anti_windup="clamp")
+    for _ in range(1000):
+        assert back.update(0.5) == clamp.update(0.5)
+    assert back.integral == pytest.approx(1.0, abs=10.0 * 0.5 * 1e-3)
+    for _ in range(2):
+        out, ref = back.update(-0.5), clamp.update(-0.5)
+    assert out == pytest.approx(ref, abs=1e-12) and out < 1.0
+    with pytest.raises(ValueError, match="tracking_time_s"):
+        PID(kp=1.0, ki=1.0, anti_windup="backcalc", tracking_time_s=0.0)
+
+
+def test_tracking_observer_accepts_only_stable_sampled_settings():
+    """Oracle: the eigenvalues of the observer's forward-Euler error matrix [[1 - l1 dt, dt], [-l2 dt, 1]]."""
+    from controllers.observer import TrackingObserver
+
+    dt = 1e-3
+    for damping, x in ((0.7, 0.9), (0.4, 0.7), (0.4, 0.9), (0.3, 0.62)):
+        wn = x / dt
+        a = np.array([[1 - 2 * damping * wn * dt, dt], [-wn * wn * dt, 1.0]])
+        stable = bool(np.max(np.abs(np.linalg.eigvals(a))) < 1.0)
+        if not stable:
+            with pytest.raises(ValueError, match="too high"):
+                TrackingObserver(wn / (2 * math.pi), dt, damping)
+            continue
+        obs = TrackingObserver(wn / (2 * math.pi), dt, damping)
+        for k in range(2000):  # a 1 rad/s ramp
+            v = obs.update(k * dt)
+        assert v == pytest.approx(1.0, rel=1e-3)
