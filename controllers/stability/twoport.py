@@ -16,10 +16,12 @@ The transmitted impedance with a tissue Z_e is Z_t = h11 - h12 h21 Z_e / (1 + h2
 
 Four-channel family (P-P and P-F included), velocity domain with C' = kd + kp / s, E_i = e^{-s T_i}:
 
-    (1 + c6) F_h = (Z_md + C') v_h - c4 C' E2 v_e + c2 E2 F_e
-    v_e = Gs (c1 E1 v_h + s A (c3 E1 F_h - c5 F_e)),  A = 1 / (b_a s + k_a),
+    (1 + c6) F_h = (Z_md + C' - c6 m_h s) v_h - c4 C' E2 v_e + c2 E2 F_e
+    v_e = Gs (c1 E1 v_h + s A (c3 E1 (F_h + m_h s v_h) - c5 F_e)),  A = 1 / (b_a s + k_a),
 
-solved per frequency. Wave variables: a lossless line of impedance b between the device and the
+solved per frequency. F_h is the port's force, the hand termination's whole force (its mass m_h, damping
+and stiffness); the controller's c3 and c6 channels take the force the handle's sensor reads, F_h + m_h s v_h,
+as the loop model and the simulation do. Wave variables: a lossless line of impedance b between the device and the
 slave, h = [[Z_md + b tanh, sech], [-Gs sech, Gs tanh / b]] with tanh = (1 - E)/(1 + E) and
 sech = 2 E_i / (1 + E), E = E1 E2 (T1 = T2 gives the textbook tanh(s T1), sech(s T1)).
 """
@@ -94,17 +96,24 @@ def hybrid_parameters(model: TeleopLinearModel, omega_rad_s: np.ndarray) -> Hybr
     zmd = model.device_impedance(s)
     if model.wave_impedance_Ns_per_m is not None:
         b = model.wave_impedance_Ns_per_m
-        e = e1 * e2
-        th = (1.0 - e) / (1.0 + e)
+        # closed forms on the imaginary axis: (1 - E) / (1 + E) = j tan(wT/2), 2 E_i / (1 + E) =
+        # e^{+-jw(T1 - T2)/2} / cos(wT/2); the quotients themselves lose the exact zero real parts to rounding
+        # near wT = (2k + 1) pi, where 1 + E vanishes
+        t1, t2 = model.forward_delay_s, model.backward_delay_s
+        half = 0.5 * w * (t1 + t2)
+        th = 1j * np.tan(half)
         h11 = zmd + b * th
-        h12 = 2.0 * e2 / (1.0 + e)
-        h21 = -gs * 2.0 * e1 / (1.0 + e)
+        h12 = np.exp(0.5j * w * (t1 - t2)) / np.cos(half)
+        h21 = -gs * np.exp(0.5j * w * (t2 - t1)) / np.cos(half)
         h22 = gs * th / b
     else:
         c = model.coefficients
         cp = c.kd + c.kp / s
         adm = 1.0 / (c.adm_b * s + c.adm_k) if (c.adm_b or c.adm_k) else np.zeros_like(s)
         sa = s * adm
+        # the controller's hand force (c3, c6) is what the handle's sensor reads, as in the loop model and the
+        # simulation: the hand's spring and damper, i.e. the port force plus the hand's own inertia m_h s v_h
+        mh_s = model.hand.mass_kg * s
         # unknowns (F_h, v_e); two inputs: v_h = 1 and F_e = 1
         a11 = (1.0 + c.c6) * np.ones_like(s)
         a12 = c.c4 * cp * e2
@@ -112,7 +121,7 @@ def hybrid_parameters(model: TeleopLinearModel, omega_rad_s: np.ndarray) -> Hybr
         a22 = np.ones_like(s)
         det = a11 * a22 - a12 * a21
         out = []
-        for b1, b2 in (((zmd + cp), gs * c.c1 * e1), (c.c2 * e2, -gs * sa * c.c5)):
+        for b1, b2 in ((zmd + cp - c.c6 * mh_s, gs * e1 * (c.c1 + sa * c.c3 * mh_s)), (c.c2 * e2, -gs * sa * c.c5)):
             fh = (b1 * a22 - a12 * b2) / det
             ve = (a11 * b2 - a21 * b1) / det
             out.append((fh, ve))
