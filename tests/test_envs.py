@@ -280,3 +280,40 @@ def test_reset_renders_only_the_tares_last_frame_and_observes_the_same(obs_mode,
     full.reset(seed=5)
     assert len(renders) >= int(tare_s / period_s)  # every frame that falls due in the tare
     np.testing.assert_array_equal(flatten(rollout(full, 5, n=60)), flatten(lean_run))
+
+
+def test_palpate_records_each_simulated_phantom_in_its_own_folder(tmp_path):
+    """On the emulated CAN rig with a record_dir, each inclusion place the env draws is its own backend and its own
+    recording (a backend refuses a folder that holds one)."""
+    env = make("haptic_env/Palpate-v0", backend="can", vision_model=None,
+               backend_kwargs={"record_dir": tmp_path / "rec"})
+    try:
+        for place in (None, 3):
+            env.reset(seed=0, options={"inclusion_mm": place})
+            env.step(np.zeros(4, np.float32))
+    finally:
+        env.close()
+    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == ["inclusion_+3mm", "no_inclusion"]
+    assert all((tmp_path / "rec" / name / "run.json").exists() for name in ("inclusion_+3mm", "no_inclusion"))
+
+
+def test_palpate_on_the_real_rig_needs_the_mounted_phantoms_inclusion(monkeypatch):
+    """A real rig (a backend that is not emulated) has one mounted phantom: the env uses that one backend and asks
+    for its inclusion instead of drawing a simulated one."""
+    from haptic_env import backends
+    from haptic_env.sim.backend import SimBackend
+
+    class MountedRig(SimBackend):
+        emulated = False  # what CanBackend says of a rig on a real bus
+
+    built = []
+    monkeypatch.setitem(backends.BACKENDS, "mounted", lambda rig, **kw: built.append(MountedRig(rig)) or built[-1])
+    env = make("haptic_env/Palpate-v0", backend="mounted", vision_model=None)
+    try:
+        with pytest.raises(ValueError, match="inclusion_mm"):
+            env.reset(seed=0)
+        env.reset(seed=0, options={"inclusion_mm": 2})
+        env.reset(seed=1, options={"inclusion_mm": None})
+        assert len(built) == 1 and env.unwrapped.inclusion_mm is None
+    finally:
+        env.close()

@@ -3,6 +3,9 @@
 Each episode, with probability `p_inclusion`, a tumour-like inclusion (`InclusionParams` defaults: 4 mm
 wide, 6 mm behind the face, 600 kPa) sits at a random place along the tissue axis (a whole millimetre in
 [-max_offset_mm, +max_offset_mm] of the phantom's centre). The agent moves both axes, probes, and declares.
+Each drawn place is its own simulated (or emulated) rig; with a `record_dir` in `backend_kwargs` each records
+into its own subfolder (`no_inclusion`, `inclusion_+3mm`, ...). On the real rig the phantom is the mounted one:
+`reset(options={"inclusion_mm": mm or None})` must say where its inclusion is.
 
 Action: Box(4) in [-1, 1]: tool velocity, tissue velocity (x v_max), declare (> 0.5 ends the episode),
 presence (> 0: "an inclusion is under the knife now"; <= 0: "there is none").
@@ -24,6 +27,7 @@ Version history: v0, first release.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -63,8 +67,12 @@ class PalpateEnv(RigEnv):
                                       depth_m=self.inclusion_template.depth_m,
                                       youngs_modulus_Pa=self.inclusion_template.youngs_modulus_Pa)
                 phantom = phantom.with_inclusion(inc)
-            self._backends[offset_mm] = make_backend(self.backend_name, self.rig.with_phantom(phantom),
-                                                     **self.backend_kwargs)
+            kwargs = dict(self.backend_kwargs)
+            if kwargs.get("record_dir") is not None:
+                # one recording per simulated phantom: a backend never records into another's folder
+                place = "no_inclusion" if offset_mm is None else f"inclusion_{offset_mm:+d}mm"
+                kwargs["record_dir"] = Path(kwargs["record_dir"]) / place
+            self._backends[offset_mm] = make_backend(self.backend_name, self.rig.with_phantom(phantom), **kwargs)
         return self._backends[offset_mm]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -73,14 +81,21 @@ class PalpateEnv(RigEnv):
             super(RigEnv, self).reset(seed=seed)
             seed = None
         options = dict(options or {})
+        self._ensure_built()
+        built = self._backend
+        if getattr(built, "emulated", True) is False and built not in self._backends.values():
+            # the real rig: one bus, one mounted phantom, whose inclusion only the user knows
+            if "inclusion_mm" not in options:
+                raise ValueError("Palpate-v0 on the real rig: pass reset(options={'inclusion_mm': mm or None}), "
+                                 "the place of the mounted phantom's inclusion (the random draw is for simulation)")
+            self.inclusion_mm = options["inclusion_mm"]
+            return super().reset(seed=seed, options=options)
         if "inclusion_mm" in options:
             offset = options["inclusion_mm"]
         else:
             present = self.np_random.random() < self.p_inclusion
             offset = int(self.np_random.integers(-self.max_offset_mm, self.max_offset_mm + 1)) if present else None
         self.inclusion_mm = offset
-        self._ensure_built()
-        built = self._backend
         self._backend = self._backend_for(offset)
         if built is not None and all(built is not b for b in self._backends.values()):
             built.close()  # the base's default backend, never used here (a CAN one would hold the bus)
