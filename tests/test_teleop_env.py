@@ -45,3 +45,22 @@ def test_seeded_pickled_and_physical():
         gym.make("haptic_env/Teleop-v0", delay_s=0.0105)
     with pytest.raises(ValueError, match="architecture"):
         gym.make("haptic_env/Teleop-v0", architecture="nope")
+
+
+def test_reset_options_are_checked_and_info_gives_the_knifes_travel():
+    """target_m / start_m outside the master's workspace (or NaN) raise; info's knife position is the knife's travel
+    from home (slave position + offset_m), the same as the encoder's."""
+    env = gym.make("haptic_env/Teleop-v0", offset_m=0.005, max_episode_s=0.5).unwrapped
+    try:
+        for bad in ({"target_m": float("nan")}, {"target_m": 0.5}, {"start_m": -1.0}):
+            with pytest.raises(ValueError, match="workspace|master position"):
+                env.reset(seed=0, options=bad)
+        env.reset(seed=0, options={"target_m": 0.012})
+        for _ in range(5):
+            *_, info = env.step(np.array([0.2], dtype=np.float32))
+        sample = env._slave.last_sample
+        travel = float(env._slave.backend.counts_to_m(sample.encoder_counts)[0])
+        assert info["knife_position_m"] == pytest.approx(travel, abs=1e-12)
+        assert info["target_m"] == 0.012
+    finally:
+        env.close()

@@ -29,7 +29,7 @@ Task: bring the master (hence, delayed, the knife) to a target position drawn pe
 Reward per step: -|x_master - target| / 10 mm - 0.1 (|displayed force| / max_hand_force_N)^2.
 Episodes truncate at ``max_episode_s``; they terminate only when a rig drive faults (a following error:
 the drive's quick stop holds the knife, the codes are in ``info["drive_faults"]``). ``info`` carries the knife
-position, the true knife force (simulation), the fused force and the channel delay.
+position (its travel from home, m), the true knife force (simulation), the fused force and the channel delay.
 Seeding: ``reset(seed=...)`` seeds the target draw and the rig's noise.
 Version history: v0, first release.
 """
@@ -156,9 +156,9 @@ class TeleopEnv(gym.Env):
         slave._resets = 0
         opts = options or {}
         target = opts.get("target_m")
-        self.target_m = float(target) if target is not None else float(
+        self.target_m = self._in_workspace("target_m", target) if target is not None else float(
             self.np_random.uniform(self.target_low_m, self.target_high_m))
-        start = float(opts.get("start_m", 0.011 - self.offset_m))
+        start = self._in_workspace("start_m", opts.get("start_m", 0.011 - self.offset_m))
         self._master = MasterAxis(MasterDeviceParams(self.device.mass_kg, self.device.damping_Ns_per_m,
                                                      workspace_min_m=self.device.workspace_min_m,
                                                      workspace_max_m=self.device.workspace_max_m),
@@ -178,6 +178,14 @@ class TeleopEnv(gym.Env):
         self._displayed_N = 0.0
         self._t_s = 0.0
         return self._obs(), self._info()
+
+    def _in_workspace(self, name: str, value: Any) -> float:
+        """A master position option (m), refused unless finite and inside the device's workspace."""
+        lo, hi = self.device.workspace_min_m, self.device.workspace_max_m
+        x = float(value)
+        if not (math.isfinite(x) and lo <= x <= hi):
+            raise ValueError(f"reset option {name}={value!r} must be a finite master position in [{lo}, {hi}] m")
+        return x
 
     def _fed(self) -> float:
         f = self._reading.force(self.force_source)
@@ -224,7 +232,8 @@ class TeleopEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         r = self._reading
         sample = self._slave.last_sample
-        info = {"t_s": self._t_s, "master_position_m": self._master.x, "knife_position_m": r.position_m[0],
+        info = {"t_s": self._t_s, "master_position_m": self._master.x,
+                "knife_position_m": r.position_m[0] + self.offset_m,
                 "displayed_force_N": self._displayed_N, "fused_force_N": r.force_fused_N[0],
                 "delay_s": self.delay_s, "target_m": self.target_m,
                 "drive_faults": list(sample.status.get("fault", [])) if sample is not None else []}
