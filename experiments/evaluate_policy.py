@@ -137,10 +137,11 @@ def evaluate(model_path: Path, episodes: int, out: Path, seed: int = DEFAULT_SEE
 def main(argv: list[str] | None = None) -> dict:
     parser = base_parser(__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--episodes", type=int, default=None, help="episodes (default 100, or 5 with --quick)")
     parser.set_defaults(seed=DEFAULT_SEED)
     args = parser.parse_args(argv)
-    summary = evaluate(args.model, 5 if args.quick else args.episodes, args.out, args.seed)
+    episodes = args.episodes if args.episodes is not None else (5 if args.quick else 100)  # a given count wins
+    summary = evaluate(args.model, episodes, args.out, args.seed)
     print_table(f"evaluate {summary['env_id']} -> {args.out}", [(k, v) for k, v in summary.items()])
     return summary
 

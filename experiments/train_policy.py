@@ -33,14 +33,30 @@ from haptic_env.envs import ENV_IDS
 ALGOS = ("ppo", "sac")
 
 
+#: a `--quick` run's warm start: enough of each stage to run it, not to learn from it
+QUICK_PRETRAIN = {"episodes": 2, "dagger_rounds": 1, "dagger_episodes": 2, "gradient_steps": 50}
+
+
+def quick_pretrain(config: dict[str, Any]) -> dict[str, Any]:
+    """A pretrain table with each stage cut to at most `QUICK_PRETRAIN`'s size (the rest unchanged)."""
+    return {**config, **{k: min(int(config.get(k, v)), v) for k, v in QUICK_PRETRAIN.items()}}
+
+
+def _agents_toml(env_id: str) -> Path:
+    module = importlib.import_module(ENV_IDS[env_id].split(":")[0])
+    return Path(module.__file__).with_name("agents.toml")
+
+
 def task_config(env_id: str, algo: str) -> dict[str, Any]:
     """The `[algo]` table of the task's agents.toml."""
     if env_id not in ENV_IDS:
         raise ValueError(f"unknown env id {env_id!r}; choose from {sorted(ENV_IDS)}")
     if algo not in ALGOS:
         raise ValueError(f"unknown --algo {algo!r}; choose from {ALGOS}")
-    module = importlib.import_module(ENV_IDS[env_id].split(":")[0])
-    path = Path(module.__file__).with_name("agents.toml")
+    path = _agents_toml(env_id)
+    if not path.exists():
+        trainable = sorted(i for i in ENV_IDS if _agents_toml(i).exists())
+        raise ValueError(f"{env_id} has no hyper-parameters (no {path.name} beside its env); trainable: {trainable}")
     with open(path, "rb") as fh:
         config = tomllib.load(fh)
     if algo not in config:
@@ -61,8 +77,9 @@ def make_vec(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | N
 
 def train(env_id: str, algo: str, out: Path, timesteps: int | None = None, n_envs: int | None = None, seed: int = 0,
           env_kwargs: dict[str, Any] | None = None, progress_bar: bool = True, eval_episodes: int = 10,
-          overrides: dict[str, Any] | None = None) -> dict:
-    """Train `algo` on `env_id` with the task's agents.toml, `overrides` replacing entries of it."""
+          overrides: dict[str, Any] | None = None, quick: bool = False) -> dict:
+    """Train `algo` on `env_id` with the task's agents.toml, `overrides` replacing entries of it. `quick` also
+    shortens a pretrain table's stages to `QUICK_PRETRAIN` (a smoke run, not a policy)."""
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
@@ -79,6 +96,8 @@ def train(env_id: str, algo: str, out: Path, timesteps: int | None = None, n_env
     pretrain_cfg = cfg.pop("pretrain", None)
     if pretrain_cfg is not None and algo != "ppo":
         raise ValueError(f"a pretrain table is supported for ppo only, not {algo!r}")
+    if pretrain_cfg is not None and quick:
+        pretrain_cfg = quick_pretrain(pretrain_cfg)
     out = prepare_out(out)
     # make_vec_env wraps every env in a Monitor already (a VecMonitor on top would overwrite its statistics)
     venv = make_vec(env_id, n, seed, env_kwargs)
@@ -154,7 +173,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     timesteps = args.timesteps if args.timesteps is not None else (2048 if args.quick else None)
     summary = train(args.env, args.algo, args.out, timesteps, args.n_envs, args.seed,
-                    progress_bar=not args.quick, eval_episodes=3 if args.quick else 10)
+                    progress_bar=not args.quick, eval_episodes=3 if args.quick else 10, quick=args.quick)
     print_table(f"train {args.env} {args.algo} -> {args.out}", summary.items())
     return summary
 

@@ -72,3 +72,31 @@ def test_palpate_figures_split_localisation_by_presence():
     assert f["policy_localisation_accuracy"] == 0.8
     assert f["policy_inclusion_episodes"] == 3
     assert f["policy_inclusion_localisation_accuracy"] == 2 / 3 and f["policy_absence_accuracy"] == 1.0
+
+
+def test_cli_counts_win_over_quick_and_untrainable_tasks_are_named(trained, tmp_path):
+    """`evaluate_policy --quick --episodes 2` runs 2 episodes (a given count wins, as --timesteps does in training);
+    a task without agents.toml is refused by name; --quick cuts a pretrain table's stages."""
+    summary = evaluate_policy.main(["--model", str(trained / "model.zip"), "--episodes", "2", "--quick",
+                                    "--out", str(tmp_path / "ev")])
+    assert summary["episodes"] == 2
+    with pytest.raises(ValueError, match="no hyper-parameters.*Probe-v0"):
+        train_policy.task_config("haptic_env/Teleop-v0", "ppo")
+    full = train_policy.task_config("haptic_env/Palpate-v0", "ppo")["pretrain"]
+    quick = train_policy.quick_pretrain(full)
+    assert quick["gradient_steps"] < full["gradient_steps"] and quick["episodes"] < full["episodes"]
+    assert quick["demonstrator"] == full["demonstrator"]
+
+
+def test_delay_wrapper_records_its_neutral_action():
+    """gym.make(env.spec) rebuilds the wrapper with every constructor argument, the neutral action included."""
+    from haptic_env.envs.wrappers import StochasticDelay
+
+    w = StochasticDelay(gym.make("haptic_env/Probe-v0", vision_model=None), action_delay=(2, 2),
+                        neutral_action=[0.5])
+    rebuilt = gym.make(w.spec)
+    while not isinstance(rebuilt, StochasticDelay):
+        rebuilt = rebuilt.env
+    np.testing.assert_array_equal(rebuilt.neutral_action, [0.5])
+    w.close()
+    rebuilt.close()

@@ -35,7 +35,7 @@ class StochasticDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
                  action_delay: tuple[float, float] = (0, 0), unit: str = "steps", history: int | None = None,
                  seed: int | None = None, neutral_action: np.ndarray | None = None) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, obs_delay=obs_delay, action_delay=action_delay, unit=unit,
-                                                 history=history, seed=seed)
+                                                 history=history, seed=seed, neutral_action=neutral_action)
         gym.Wrapper.__init__(self, env)
         if unit not in ("steps", "ms"):
             raise ValueError(f"unit must be 'steps' or 'ms', got {unit!r}")
