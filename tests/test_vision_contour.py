@@ -106,3 +106,14 @@ def test_map_refuses_bad_input():
         AreaToDeformationMap(100.0, kind="spline")
     with pytest.raises(TypeError, match="uint8"):
         contour_area_px(np.zeros((20, 20, 3), np.float32))
+
+
+def test_three_class_otsu_on_a_two_level_image_keeps_the_bright_shape():
+    """Unblurred, a bright rectangle on a flat background has two grey levels and no three-class split: the mask is
+    the rectangle (its analytic area), not the whole frame; the three-class thresholds themselves refuse it."""
+    img = np.full((64, 64, 3), 20, np.uint8)
+    img[10:34, 12:52] = 200  # 24 x 40 = 960 px
+    area = contour_area_px(img, ContourConfig(method="otsu3", blur_ksize=0, morph_ksize=0))
+    assert area == pytest.approx(960, rel=0.01)
+    with pytest.raises(ValueError, match="grey level"):
+        multi_otsu_thresholds(img[..., 0])

@@ -2,8 +2,8 @@
 
 The paper augments with ratio/brightness changes, flips, rotations and colour-channel shifts. Here:
 affine warp (rotation, scale, aspect ratio, translation, flips), brightness/contrast/gamma, a smooth
-illumination field, per-channel colour shifts and gains, optional channel permutation, Gaussian noise
-and blur.
+illumination field, per-channel colour shifts and gains, optional channel permutation, uniform noise
+(of a drawn standard deviation) and blur.
 
 Labels: the class and the deformation % are invariant to all of these. A flip *across* the knife axis
 (mirror perpendicular to the knife's travel, the knife still enters from its side) gives an image the rig
@@ -46,7 +46,7 @@ class AugmentConfig:
     channel_gain: float = 0.15  # per-channel gain ~ U(1 - g, 1 + g)
     channel_permute_p: float = 0.1
     illumination: float = 0.25  # smooth multiplicative field, amplitude
-    noise_std: float = 6.0  # Gaussian noise std ~ U(0, noise_std), 0-255 scale
+    noise_std: float = 6.0  # uniform pixel noise, its std ~ U(0, noise_std), 0-255 scale
     blur_p: float = 0.2
 
     def __post_init__(self) -> None:

@@ -13,7 +13,8 @@ imprecise):
 * 'piecewise_loglinear': one such ridge model per top-1 class (the global one for a class with too few
   validation samples): the logits of the neighbouring classes tell where inside its class an image lies.
 `select_probability_map` picks the kind (and ridge strength) by cross-validation on the validation set.
-Probabilities are float64 from `softmax_probs`, so log p is exact down to about -700.
+Probabilities are float64 from `softmax_probs`; log p is exact down to p = 1e-300 (log p = -690.8) and
+floored there (`P_MIN`).
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from scipy.special import log_softmax, softmax
 
 from vision.classes import LEVELS_PCT
 
-LOG_P_MIN = -700.0  # floor of the log-probabilities used as features (float64 underflows below ~1e-308)
+P_MIN = 1e-300  # floor of the probabilities whose logs are features (float64 underflows below ~1e-308)
+LOG_P_MIN = float(np.log(P_MIN))  # -690.8: the features' floor
 
 
 def softmax_probs(logits: np.ndarray, temperature: float = 1.0) -> np.ndarray:
@@ -52,7 +54,7 @@ def fit_temperature(
 
 
 def _log_p_features(probs: np.ndarray) -> np.ndarray:
-    return np.maximum(np.log(np.clip(np.asarray(probs, dtype=float), 1e-300, 1.0)), LOG_P_MIN)
+    return np.log(np.clip(np.asarray(probs, dtype=float), P_MIN, 1.0))
 
 
 def _ridge(f: np.ndarray, y: np.ndarray, l2: float) -> dict:

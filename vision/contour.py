@@ -108,6 +108,9 @@ def multi_otsu_thresholds(gray: np.ndarray) -> tuple[int, int]:
         var = m0**2 / w0 + m1**2 / w1 + m2**2 / w2
     var = np.where(valid & (w0 > 0) & (w1 > 0) & (w2 > 0), var, -np.inf)
     i, j = np.unravel_index(int(np.argmax(var)), var.shape)
+    if not np.isfinite(var[i, j]):
+        raise ValueError(f"multi_otsu_thresholds: the image has {int(np.count_nonzero(hist))} grey level(s); "
+                         "three classes need at least three")
     return int(i), int(j)
 
 
@@ -121,9 +124,11 @@ def segment_phantom(image: np.ndarray, config: ContourConfig | None = None) -> n
         ch = cv2.GaussianBlur(ch, (cfg.blur_ksize, cfg.blur_ksize), 0)
     if cfg.method == "otsu":
         _, mask = cv2.threshold(ch, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    elif cfg.method == "otsu3":
+    elif cfg.method == "otsu3" and np.count_nonzero(np.bincount(ch.ravel(), minlength=256)) >= 3:
         _, t2 = multi_otsu_thresholds(ch)
         mask = np.where(ch > t2, 255, 0).astype(np.uint8)
+    elif cfg.method == "otsu3":  # two grey levels (an unblurred synthetic frame): the two-class split is the split
+        _, mask = cv2.threshold(ch, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     else:
         hi, _ = cv2.threshold(ch, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         edges = cv2.Canny(ch, 0.5 * hi, hi)
