@@ -290,3 +290,66 @@ def test_read_keeps_time_and_truth_consistent_with_mujoco():
     assert s.truth.contact_force_N == pytest.approx(total, rel=1e-12)
     assert s.truth.deformation_pct == pytest.approx(
         100 * np.sum(d.qpos[rm.column_qpos]) * rig.phantom.column_pitch_m / b._reference_loss_m2, rel=1e-12)
+
+
+def _stream_to(b, x_end, n=250):
+    x = 0.0
+    for _ in range(n):
+        x = min(x_end, x + 20e-6)
+        b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, x, 0.0))
+        b.read()
+
+
+def test_a_csp_set_point_not_renewed_is_held():
+    """A real drive keeps 0x607A after its period: a set-point sent once and then not renewed is held, as one re-sent
+    every period is (the oracle: the same backend re-sending it), without the interpolation's velocity feed-forward
+    running the axis past it into a following-error fault."""
+    rig = RigParams()
+    finals = []
+    for resend in (True, False):
+        b = SimBackend(rig)
+        b.reset(seed=0)
+        _stream_to(b, 0.005)
+        b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, 0.0052, 0.0))
+        for _ in range(1000):
+            if resend:
+                b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, 0.0052, 0.0))
+            s = b.read()
+        assert s.status["fault"] == [None, None]
+        finals.append(s.truth.axis_position_m[0])
+    assert finals[1] == pytest.approx(finals[0], abs=20e-6)
+    assert finals[1] == pytest.approx(0.0052, abs=20e-6)
+
+
+def test_clearing_faults_leaves_a_healthy_drives_motion_alone():
+    """A fault reset acts on a faulted (or quick-stopped) drive only (CiA 402 transition 15): a profile move with
+    clear_faults() called midway is the same move, sample for sample."""
+    rig = RigParams()
+    runs = []
+    for clear in (False, True):
+        b = SimBackend(rig)
+        b.reset(seed=0)
+        xs = []
+        for k in range(60):
+            b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.010, 0.0))
+            if clear and k == 20:
+                b.clear_faults()
+            xs.append(b.read().truth.axis_position_m[0])
+        runs.append(xs)
+    assert runs[0] == runs[1] and runs[0][-1] > 0.001
+
+
+def test_a_quick_stop_in_velocity_mode_only_decelerates():
+    """Commanded right after a CSV set-point, while the axis still accelerates toward it, a quick stop ramps down from
+    the axis's own speed: the carriage never gets faster than it was at the stop (physics: a stop decelerates)."""
+    rig = RigParams()
+    b = SimBackend(rig)
+    for v_cmd, ms in ((0.1, 1), (0.1, 2), (0.024, 1)):
+        b.reset(seed=0)
+        b.command(AxisSetpoints(DriveMode.CYCLIC_VELOCITY, v_cmd, 0.0))
+        for _ in range(ms):
+            s = b.read()
+        v0 = s.truth.axis_velocity_m_s[0]
+        b.quick_stop()
+        peak = max(b.read().truth.axis_velocity_m_s[0] for _ in range(100))
+        assert peak <= v0 * 1.02

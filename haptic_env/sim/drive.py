@@ -23,6 +23,8 @@ from haptic_env.sim.motor import CurrentLoop
 
 FAULT_FOLLOWING_ERROR = 0x8611
 FAULT_SOFTWARE_LIMIT = 0x8A82
+#: a CSP set-point's interpolation ends at its period (fraction 1; the margin covers the servo clock's rounding)
+CSP_END = 1.0 + 1e-6
 _PROFILE_POSITION = DriveMode.PROFILE_POSITION  # module constants: one lookup less per servo period
 _CYCLIC_POSITION = DriveMode.CYCLIC_POSITION
 
@@ -80,7 +82,8 @@ class AxisDrive:
             )
 
     def command_profile_position(self, target_m: float) -> None:
-        """Start a trapezoidal move from the current reference to `target_m`."""
+        """Start a trapezoidal move from the current reference to `target_m`, from rest: a new target during a
+        move restarts from standstill (the EPOS4's change-set-immediately carries the velocity on; not modelled)."""
         d = self.params
         start = self.position_ref_rad
         self.mode = DriveMode.PROFILE_POSITION
@@ -105,19 +108,28 @@ class AxisDrive:
     def quick_stop(self, fault: int | None = None, measured: tuple[float, float] | None = None) -> None:
         """Decelerate to rest at the quick-stop deceleration and hold; `fault` is latched if given.
 
-        The ramp starts from the reference (a commanded stop: a tracking axis is where its reference is) or,
+        The ramp starts from the reference (a commanded stop: a tracking axis is where its reference is; in CSV,
+        whose reference is the target velocity, from the measured angle and the observed velocity) or,
         for a fault the servo detected, from `measured` = (angle rad, velocity rad/s) as the drive measures
         them: after a following error the reference is what ran away, and ramping from it would drive
         the axis on at the current limit."""
         if fault is not None and self.fault is None:
             self.fault = fault
         if self.quick_stop_from is None:
-            if measured is None:
+            if measured is None and self.mode is DriveMode.CYCLIC_VELOCITY:
+                # in CSV the velocity reference is the target, which the axis may not have reached yet: ramp from
+                # the measured angle and the observer's velocity, as the drive's own fault reaction does
+                self.quick_stop_from = (self.time, self.position_ref_rad, self.observer.velocity)
+            elif measured is None:
                 self.quick_stop_from = (self.time, self.position_ref_rad, self.velocity_ref_rad_s)
             else:
                 self.quick_stop_from = (self.time, measured[0], measured[1])
 
     def clear_fault(self) -> None:
+        """Fault reset (CiA 402 transition 15): acts only on a drive in FAULT or quick stop; a healthy drive keeps
+        its motion."""
+        if self.fault is None and self.quick_stop_from is None:
+            return
         self.fault = None
         self.quick_stop_from = None
         self.hold_rad = self.position_ref_rad
@@ -143,8 +155,10 @@ class AxisDrive:
             st = self.profile(t)
             return st.position, st.velocity, st.acceleration
         if self.mode is DriveMode.CYCLIC_POSITION:
-            frac = min(max((t - self.csp_t0) / self.csp_period, 0.0), 1.0)
-            vel = (self.csp_to - self.csp_from) / self.csp_period
+            raw = (t - self.csp_t0) / self.csp_period
+            frac = min(max(raw, 0.0), 1.0)
+            # past the set-point's period without a new one the drive holds it: no velocity feed-forward
+            vel = (self.csp_to - self.csp_from) / self.csp_period if raw <= CSP_END else 0.0
             return self.csp_from + frac * (self.csp_to - self.csp_from), vel, 0.0
         return self.position_ref_rad, 0.0, 0.0
 
@@ -166,11 +180,14 @@ class AxisDrive:
             # _reference() in CSP, written out: the servo's path in teleoperation and in the envs
             span = self.csp_to - self.csp_from
             frac = (t - self.csp_t0) / self.csp_period
+            vel_ref = span / self.csp_period
             if frac < 0.0:
                 frac = 0.0
             elif frac > 1.0:
                 frac = 1.0
-            pos_ref, vel_ref, acc_ref = self.csp_from + frac * span, span / self.csp_period, 0.0
+                if (t - self.csp_t0) / self.csp_period > CSP_END:
+                    vel_ref = 0.0  # the set-point's period is over and no new one came: hold it
+            pos_ref, acc_ref = self.csp_from + frac * span, 0.0
         else:
             # velocity loop only; the software limit stops the move, as the drive's 0x607D does
             if (angle <= self.lower_rad and self.velocity_target < 0) or \
