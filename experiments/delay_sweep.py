@@ -89,6 +89,8 @@ import math
 import multiprocessing as mp
 import os
 import time
+import warnings
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -162,6 +164,13 @@ def _slave(tissue: str, truth: bool, seed: int, estimate_forces: bool = True):
     return _WORKER[key]
 
 
+def task_seed(task: dict[str, Any]) -> int:
+    """The noise seed of one closed-loop run: the study's seed and a stable hash of what the run is."""
+    key = f"{task['tissue']}|{task['arch']}|{float(task['gain'])!r}|{int(task['delay_ms'])}|" \
+          f"{float(task['duration_s'])!r}|{task['source']}"
+    return (int(task["seed"]) * 1_000_003 + zlib.crc32(key.encode())) % (2**31 - 1)
+
+
 def simulate_point(task: dict[str, Any]) -> dict[str, Any]:
     """One closed-loop run; ``task``: tissue, arch, gain, delay_ms, duration_s, source, seed, keep."""
     from controllers.teleop import ChannelParams, ForceSource, TeleopLoop, label_stability
@@ -170,6 +179,8 @@ def simulate_point(task: dict[str, Any]) -> dict[str, Any]:
     truth = task["keep"] or source is ForceSource.GROUND_TRUTH
     # with the ground truth fed back the slave's force estimates are never used: the slave skips them
     slave = _slave(task["tissue"], truth, task["seed"], estimate_forces=source is not ForceSource.GROUND_TRUTH)
+    # the run's noise depends on the task alone, not on which worker runs it or what that worker ran before
+    slave.reseed(task_seed(task))
     master, operator = master_and_operator()
     fwd, bwd = split_delay(task["delay_ms"])
     loop = TeleopLoop(arch_params(task["arch"], task["gain"]), slave, master, operator, ChannelParams(fwd),
@@ -213,6 +224,10 @@ def _errors(rec, hold: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(np.mean(e_x**2)) * 1e3), float(np.sqrt(np.mean(e_f**2))) if e_f.size else float("nan")
 
 
+#: halvings (down) or doublings (up) of the first bracket before the simulated boundary counts as not found
+MAX_BRACKET_STEPS = 6
+
+
 def bisect_critical_delay(args: tuple[str, float, float, str, int]) -> dict[str, Any]:
     """Critical round trip (ms) in simulation by bisection on whole-ms delays around the prediction."""
     tissue, gain, predicted_ms, source, seed = args
@@ -223,16 +238,30 @@ def bisect_critical_delay(args: tuple[str, float, float, str, int]) -> dict[str,
 
     lo, hi = max(0, int(math.floor(0.75 * predicted_ms))), int(math.ceil(1.3 * predicted_ms)) + 1
     runs = 0
-    for _ in range(4):
+    hi_seen = False  # the bracket's ends are delays actually run: stable at lo, unstable at hi
+
+    def not_bracketed(stable_ms: int | None, unstable_ms: int | None) -> dict[str, Any]:
+        return dict(tissue=tissue, gain=gain, stable_ms=stable_ms, unstable_ms=unstable_ms, critical_ms=None,
+                    runs=runs, bracketed=False)
+
+    for _ in range(MAX_BRACKET_STEPS):  # down to a stable delay (0 is the last one tried)
         runs += 1
-        if stable(lo) or lo == 0:
+        if stable(lo):
             break
-        hi, lo = lo, max(0, lo // 2)
-    for _ in range(4):
-        runs += 1
-        if not stable(hi):
-            break
-        lo, hi = hi, 2 * hi
+        hi, hi_seen = lo, True
+        if lo == 0:
+            return not_bracketed(None, 0)  # unstable without delay
+        lo //= 2
+    else:
+        return not_bracketed(None, hi)
+    if not hi_seen:
+        for _ in range(MAX_BRACKET_STEPS):  # up to an unstable delay
+            runs += 1
+            if not stable(hi):
+                break
+            lo, hi = hi, 2 * hi
+        else:
+            return not_bracketed(lo, None)
     while hi - lo > 1:
         mid = (lo + hi) // 2
         runs += 1
@@ -240,7 +269,29 @@ def bisect_critical_delay(args: tuple[str, float, float, str, int]) -> dict[str,
             lo = mid
         else:
             hi = mid
-    return dict(tissue=tissue, gain=gain, stable_ms=lo, unstable_ms=hi, critical_ms=0.5 * (lo + hi), runs=runs)
+    return dict(tissue=tissue, gain=gain, stable_ms=lo, unstable_ms=hi, critical_ms=0.5 * (lo + hi), runs=runs,
+                bracketed=True)
+
+
+def max_stable_delay_ms(results: list[dict[str, Any]], arch: str) -> float | None:
+    """The largest delay (ms) up to which every run of `arch` was stable; None without such a delay (or a run)."""
+    best = None
+    for d in sorted({r["delay_ms"] for r in results if r["arch"] == arch}):
+        if not all(r["stable"] for r in results if r["arch"] == arch and r["delay_ms"] == d):
+            break
+        best = float(d)
+    return best
+
+
+def passive_figures(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """The summary's figures of the passivity-based runs: wave / TDPA max stable delays, and whether they are stable
+    wherever (phantom, delay) P-F was unstable (None when no wave or TDPA run lies there: nothing was tested)."""
+    pf_unstable = {(r["tissue"], r["delay_ms"]) for r in results if r["arch"] == "pf" and not r["stable"]}
+    where = [r["stable"] for r in results
+             if r["arch"] in ("wave", "tdpa") and (r["tissue"], r["delay_ms"]) in pf_unstable]
+    return {"wave_max_stable_delay_ms": max_stable_delay_ms(results, "wave"),
+            "tdpa_max_stable_delay_ms": max_stable_delay_ms(results, "tdpa"),
+            "passive_stable_where_pf_unstable": all(where) if where else None}
 
 
 # ---------------------------------------------------------------------------------------------- analysis
@@ -525,31 +576,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         c = [r for r in counted if r["tissue"] == t]
         by_tissue[t] = len([r for r in c if r["predicted_stable"] == r["stable"]]) / len(c) if c else float("nan")
 
-    def max_stable(arch: str) -> float:
-        runs = sorted((r for r in results if r["arch"] == arch), key=lambda r: r["delay_ms"])
-        if not runs:
-            return float("nan")
-        best = -1.0
-        for d in sorted({r["delay_ms"] for r in runs}):
-            if all(r["stable"] for r in runs if r["delay_ms"] == d):
-                best = float(d)
-            else:
-                break
-        return best
-
-    pf_unstable = {(r["tissue"], r["delay_ms"]) for r in results if r["arch"] == "pf" and not r["stable"]}
-    passive_ok = all(r["stable"] for r in results if r["arch"] in ("wave", "tdpa")
-                     and (r["tissue"], r["delay_ms"]) in pf_unstable)
+    passive = passive_figures(results)
     crit_sim = {t: {"kf_ref": crit[t]["critical_ms"],
                     "kf_ref_bracket_ms": [crit[t]["stable_ms"], crit[t]["unstable_ms"]]} for t in tissues}
     for t in tissues:
         long_pf = [r for r in results if r["tissue"] == t and r["arch"] == "pf" and r["gain"] == 1.0
                    and r["delay_ms"] >= max(delays)]
         crit_sim[t]["kf_1"] = None if long_pf and all(r["stable"] for r in long_pf) else "unstable within 1 s"
-    rel = {t: (crit[t]["critical_ms"] - analyses[t]["critical_delay_sampled_ms"]["kf_ref"])
-           / analyses[t]["critical_delay_sampled_ms"]["kf_ref"] for t in tissues}
-    rel_c = {t: (crit[t]["critical_ms"] - analyses[t]["critical_delay_analytic_ms"]["kf_ref"])
-             / analyses[t]["critical_delay_analytic_ms"]["kf_ref"] for t in tissues}
+    for t in tissues:
+        if not crit[t]["bracketed"]:
+            warnings.warn(f"delay_sweep: the simulated critical delay of {t} was not bracketed (stable at "
+                          f"{crit[t]['stable_ms']} ms, unstable at {crit[t]['unstable_ms']} ms); its figures are null",
+                          RuntimeWarning, stacklevel=2)
+
+    def rel_error(t: str, key: str) -> float:
+        c = crit[t]["critical_ms"]
+        ref = analyses[t][key]["kf_ref"]
+        return float("nan") if c is None else (c - ref) / ref
+
+    rel = {t: rel_error(t, "critical_delay_sampled_ms") for t in tissues}
+    rel_c = {t: rel_error(t, "critical_delay_analytic_ms") for t in tissues}
     err_track = {a: {} for a in archs}
     err_force = {a: {} for a in archs}
     for ex in ex_results:
@@ -577,11 +623,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "critical_delay_sim_ms": crit_sim,
         "critical_delay_rel_error": rel,
         "critical_delay_rel_error_continuous": rel_c,
-        "critical_delay_rel_error_max": max(abs(v) for v in rel.values()),
+        "critical_delay_rel_error_max": (float("nan") if any(math.isnan(v) for v in rel.values())
+                                         else max(abs(v) for v in rel.values())),  # null if one is not bracketed
         "pade_rel_error": {t: analyses[t]["pade_rel_error"] for t in tissues},
-        "wave_max_stable_delay_ms": max_stable("wave") if "wave" in archs else None,
-        "tdpa_max_stable_delay_ms": max_stable("tdpa") if "tdpa" in archs else None,
-        "passive_stable_where_pf_unstable": passive_ok,
+        **passive,
         "unstable_points": {a: [[r["tissue"], r["gain"], r["delay_ms"]] for r in results
                                 if r["arch"] == a and not r["stable"]] for a in archs if a != "pf"},
         "tracking_rmse_mm": err_track,

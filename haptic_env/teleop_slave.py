@@ -144,6 +144,11 @@ class RigSlave:
         """Knife travel (m from home) for a slave position (m), before clipping."""
         return position_m + self.offset_m
 
+    def reseed(self, seed: int | None) -> None:
+        """Seed the next ``reset`` with ``seed`` (and later ones with seed + 1, ...), as a fresh slave would be."""
+        self.seed = seed
+        self._resets = 0
+
     def reset(self, position_m: Sequence[float]) -> SlaveReading:
         """Reset the rig, tare the F/T sensor at home (at rest, out of contact), move the knife to
         ``position_m[0]`` (slave coordinate) at ``approach_speed_m_s`` and let it settle; return the reading."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import math
 
+import numpy as np
+
 from experiments.delay_sweep import main
 
 
@@ -32,3 +34,53 @@ def test_quick_sweep(tmp_path):
     assert all(int(r["stable"]) for r in long if r["arch"] in ("wave", "tdpa"))
     assert abs(s["pade_rel_error"]["ecoflex10"]["1"]) > abs(s["pade_rel_error"]["ecoflex10"]["5"])
     assert s["realtime_factor"] > 0
+
+
+def test_bisection_reports_only_delays_it_ran(monkeypatch):
+    """Against an exact threshold (stable below T*): the bracket's ends are delays that were run and seen stable /
+    unstable; when the search runs out of steps, or the loop is unstable without delay, there is no critical delay."""
+    from experiments import delay_sweep
+
+    for t_star, predicted, want in ((42.5, 40, (42, 43)), (2.5, 100, (2, 3)), (0.0, 40, None), (2000.5, 40, None)):
+        ran: dict[int, bool] = {}
+
+        def fake(task, t_star=t_star, ran=ran):
+            ran[task["delay_ms"]] = task["delay_ms"] < t_star
+            return {"stable": ran[task["delay_ms"]]}
+
+        monkeypatch.setattr(delay_sweep, "simulate_point", fake)
+        r = delay_sweep.bisect_critical_delay(("ecoflex10", 2.0, predicted, "truth", 0))
+        if want is None:
+            assert r["critical_ms"] is None and not r["bracketed"]
+        else:
+            assert (r["stable_ms"], r["unstable_ms"]) == want and r["critical_ms"] == sum(want) / 2
+        for key, stable in (("stable_ms", True), ("unstable_ms", False)):
+            if r[key] is not None:
+                assert ran[r[key]] is stable  # every reported end was run, with that outcome
+
+
+def test_passive_figures_say_nothing_without_passive_runs():
+    """No wave / TDPA run where P-F is unstable: the claim is untested (None); a passive architecture unstable at its
+    first delay has no max stable delay (None, not -1)."""
+    from experiments.delay_sweep import passive_figures
+
+    pf = [{"arch": "pf", "tissue": "t", "delay_ms": d, "stable": d < 100} for d in (50, 100, 200)]
+    assert passive_figures(pf) == {"wave_max_stable_delay_ms": None, "tdpa_max_stable_delay_ms": None,
+                                   "passive_stable_where_pf_unstable": None}
+    runs = pf + [{"arch": "wave", "tissue": "t", "delay_ms": d, "stable": True} for d in (100, 200)] + \
+        [{"arch": "tdpa", "tissue": "t", "delay_ms": d, "stable": False} for d in (100, 200)]
+    assert passive_figures(runs) == {"wave_max_stable_delay_ms": 200.0, "tdpa_max_stable_delay_ms": None,
+                                     "passive_stable_where_pf_unstable": False}
+
+
+def test_a_fused_force_run_depends_on_its_task_only():
+    """The same task gives the same run whether a worker's slave is fresh or has run other tasks before (the noise
+    seed comes from the task, not from the worker's history)."""
+    from experiments import delay_sweep
+
+    task = {"tissue": "ecoflex30", "arch": "pf", "gain": 2.0, "delay_ms": 20, "duration_s": 2.0, "source": "fused",
+            "seed": 0, "keep": True}
+    first = delay_sweep.simulate_point(task)["series"]
+    delay_sweep.simulate_point({**task, "delay_ms": 40, "keep": False})
+    again = delay_sweep.simulate_point(task)["series"]
+    np.testing.assert_array_equal(first, again)

@@ -152,8 +152,7 @@ class TeleopEnv(gym.Env):
         super().reset(seed=seed)
         self._ensure_built()
         slave = self._slave
-        slave.seed = int(self.np_random.integers(2**31 - 1))
-        slave._resets = 0
+        slave.reseed(int(self.np_random.integers(2**31 - 1)))
         opts = options or {}
         target = opts.get("target_m")
         self.target_m = self._in_workspace("target_m", target) if target is not None else float(
