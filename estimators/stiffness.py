@@ -182,11 +182,13 @@ class RecursiveLeastSquares:
 
 @dataclass(frozen=True)
 class HuntCrossleyEstimate:
-    """Current Hunt-Crossley parameters F = k d^n + lam d^n d' and their 1-sigma uncertainty.
+    """Current Hunt-Crossley parameters F = k d^n + lam d^m d' (+ c) and their 1-sigma uncertainty.
 
-    stiffness, stiffness_std: k (N/m^n); damping, damping_std: lam (N s/m^(n+1)), 0 and 0 if not
+    stiffness, stiffness_std: k (N/m^n); damping, damping_std: lam (N s/m^(m+1)), 0 and 0 if not
     estimated; exponent: n (fixed); n_samples: observations used; residual_std_N: fit residual (N);
-    offset_N, offset_std_N: constant force offset c (N), 0 and 0 if not estimated.
+    offset_N, offset_std_N: constant force offset c (N), 0 and 0 if not estimated;
+    damping_exponent: m of that damping term (None: m = n, Hunt-Crossley; 0: a plain damper, Kelvin-Voigt);
+    extra_damping: further (m_j, lam_j) damping terms of a fit with several (`HuntCrossleyRLS.damping_exponents`).
     Standard deviations are inf while the data cannot yet support them (see `RecursiveLeastSquares`).
     """
 
@@ -199,12 +201,18 @@ class HuntCrossleyEstimate:
     residual_std_N: float
     offset_N: float = 0.0
     offset_std_N: float = 0.0
+    damping_exponent: float | None = None
+    extra_damping: tuple[tuple[float, float], ...] = ()
 
     def force_N(self, indentation_m: float | np.ndarray, rate_m_s: float | np.ndarray = 0.0
                 ) -> float | np.ndarray:
-        """Model force (N) at indentation (m) and rate (m/s)."""
-        dn = np.maximum(np.asarray(indentation_m, dtype=float), 0.0) ** self.exponent
-        out = self.stiffness * dn + self.damping * dn * np.asarray(rate_m_s, dtype=float) + self.offset_N
+        """Model force (N) at indentation (m) and rate (m/s): every term of the fit."""
+        d = np.maximum(np.asarray(indentation_m, dtype=float), 0.0)
+        v = np.asarray(rate_m_s, dtype=float)
+        m = self.exponent if self.damping_exponent is None else self.damping_exponent
+        out = self.stiffness * d ** self.exponent + self.damping * d ** m * v + self.offset_N
+        for m_j, lam_j in self.extra_damping:
+            out = out + lam_j * d ** m_j * v
         return float(out) if np.ndim(out) == 0 else out
 
     def tangent_stiffness_N_m(self, indentation_m: float) -> tuple[float, float]:
@@ -300,8 +308,11 @@ class HuntCrossleyRLS:
         res = math.sqrt(s2) if math.isfinite(s2) else math.nan
         lam, lam_std = (float(theta[1]), float(std[1])) if self.estimate_damping else (0.0, 0.0)
         c, c_std = (float(theta[-1]), float(std[-1])) if self.estimate_offset else (0.0, 0.0)
+        m0, extra = (self.damping_exponents[0], tuple(
+            (m, float(theta[2 + j])) for j, m in enumerate(self.damping_exponents[1:]))) if self.estimate_damping \
+            else (None, ())
         return HuntCrossleyEstimate(float(theta[0]), float(std[0]), lam, lam_std, self.exponent_n,
-                                    r.n_updates, res, c, c_std)
+                                    r.n_updates, res, c, c_std, m0, extra)
 
 
 def fit_hunt_crossley(indentation_m: np.ndarray, indentation_rate_m_s: np.ndarray, force_N: np.ndarray,

@@ -230,3 +230,25 @@ def test_bad_input_is_named():
     with pytest.raises(ValueError, match="exponent_n"):
         TissueStiffnessEstimator(1.5, ContactDetector(exponent_n=1.0))
     assert math.isnan(HuntCrossleyRLS(1.0).estimate.stiffness)  # no data: NaN, not a made-up number
+
+
+@pytest.mark.parametrize("exponents", [(0.0,), (1.0,), (0.0, 1.0)])
+def test_estimate_force_is_the_fitted_model(exponents):
+    """force_N reproduces noise-free F = k d + sum_m lam_m d^m d' + c with the fit's own damping exponents (the
+    rig's plain damper m = 0 included): the oracle is the formula the data were made with."""
+    from estimators.stiffness import HuntCrossleyRLS
+
+    k, c, lams = 200.0, 0.1, dict(zip(exponents, (3.0, 40.0), strict=False))
+    rng = np.random.default_rng(0)
+    d = rng.uniform(0.001, 0.01, 400)
+    v = rng.uniform(-0.02, 0.02, 400)
+
+    def model(d, v):
+        return k * d + sum(lam * d**m * v for m, lam in lams.items()) + c
+
+    rls = HuntCrossleyRLS(1.0, damping_exponents=exponents, estimate_offset=True)
+    for f, di, vi in zip(model(d, v), d, v, strict=True):
+        rls.update(float(f), float(di), float(vi))
+    est = rls.estimate
+    for di, vi in ((0.005, 0.01), (0.008, -0.015)):
+        assert est.force_N(di, vi) == pytest.approx(model(di, vi), rel=1e-8)
