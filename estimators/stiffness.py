@@ -25,6 +25,7 @@ chains detector and RLS: it buffers the onset samples until x0 is known, then fe
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -557,7 +558,8 @@ class TissueStiffnessEstimator:
     max_indentation_m: see `HuntCrossleyRLS`; the offset is on by default here because the contact
     position comes from the onset fit and is off by a fraction of a millimetre, which would otherwise
     bias k.
-    reset_on_new_contact: start a fresh estimate at every new contact (e.g. when phantoms are swapped).
+    reset_on_new_contact: start a fresh estimate at every new contact (e.g. when phantoms are swapped); a noise
+        spike the detector forgets as spurious restores the last contact's estimate.
     damping_exponents: see `HuntCrossleyRLS`.
     loading_only: fit only samples that are not unloading (indentation rate above -unloading_speed_m_s):
         on a fast retraction the tissue's recovery and the force estimate's lag are least like the model.
@@ -584,6 +586,8 @@ class TissueStiffnessEstimator:
         self.loading_only = bool(loading_only)
         self.unloading_speed_m_s = nonnegative_float("unloading_speed_m_s", unloading_speed_m_s)
         self._pending: list[tuple[float, float, float]] = []
+        self._before_onset: HuntCrossleyRLS | None = None  # reset_on_new_contact: the estimate before the onset
+        self._spurious_seen = 0  # the detector's spurious count before the current sample
         self.contact: ContactState = ContactState(False, False, False, None, False, 0.0)
 
     def reset(self) -> None:
@@ -591,24 +595,32 @@ class TissueStiffnessEstimator:
         self.detector.reset()
         self.rls.reset()
         self._pending.clear()
+        self._before_onset = None
         self.contact = ContactState(False, False, False, None, False, 0.0)
 
     def update(self, force_N: float, position_m: float, velocity_m_s: float) -> ContactState:
         """One sample: force (N), tool position (m), tool velocity (m/s, = indentation rate)."""
         v = finite_float("velocity_m_s", velocity_m_s)
+        self._spurious_seen = self.detector.n_spurious
         state = self.detector.update(force_N, position_m)
         f = float(force_N)
         x = float(position_m)
         if state.onset:
             self._pending.clear()
             if self.reset_on_new_contact:
+                # kept until the contact is confirmed: a noise spike the detector then forgets restores it
+                self._before_onset = copy.deepcopy(self.rls)
                 self.rls.reset()
         if not state.in_contact and not state.released:
             self._pending.clear()  # e.g. a spurious trigger: its samples are dropped
+            if self._before_onset is not None and self.detector.n_spurious > self._spurious_seen:
+                self.rls = self._before_onset  # that trigger was no contact: the last contact's estimate holds
+            self._before_onset = None
         else:
             if not state.position_final:
                 self._pending.append((f, x, v))
             else:
+                self._before_onset = None
                 x0 = state.contact_position_m
                 if self._pending:
                     for fp, xp, vp in self._pending:

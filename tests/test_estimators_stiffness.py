@@ -252,3 +252,33 @@ def test_estimate_force_is_the_fitted_model(exponents):
     est = rls.estimate
     for di, vi in ((0.005, 0.01), (0.008, -0.015)):
         assert est.force_N(di, vi) == pytest.approx(model(di, vi), rel=1e-8)
+
+
+def test_a_noise_spike_between_contacts_keeps_the_last_estimate():
+    """With reset_on_new_contact, a one-sample spike over the contact threshold (which the detector forgets as
+    spurious) leaves the last contact's stiffness; a real second contact still starts a fresh estimate (oracle: the
+    stiffnesses the synthetic contacts were made with, 250 and 400 N/m)."""
+    from estimators.stiffness import ContactDetector, TissueStiffnessEstimator
+
+    te = TissueStiffnessEstimator(1.0, ContactDetector(on_threshold_N=0.15, off_threshold_N=0.07, fit_max_force_N=0.8),
+                                  max_indentation_m=0.010, reset_on_new_contact=True, damping_exponents=(0.0,),
+                                  loading_only=True, block_length=20)
+    t = np.arange(0, 2, 1e-3)
+
+    def contact(k):
+        x = 0.009 + 0.016 * (0.5 - 0.5 * np.cos(np.pi * np.clip(t / 2, 0, 1)))
+        x = np.r_[x, x[-1] - 0.01 * np.arange(1, 1500) * 1e-3]
+        vx = np.gradient(x, 1e-3)
+        d = np.maximum(x - 0.012, 0)
+        for f, xi, vi in zip(np.where(d > 0, k * d + 5 * vx, 0.0), x, vx, strict=True):
+            te.update(float(f), float(xi), float(vi))
+        return x[-1]
+
+    x_end = contact(250.0)
+    assert te.estimate.stiffness == pytest.approx(250.0, rel=1e-3)
+    for f in (0.0, 0.3, 0.0):
+        te.update(f, x_end, 0.0)
+    assert te.detector.n_spurious == 1
+    assert te.estimate.stiffness == pytest.approx(250.0, rel=1e-3)
+    contact(400.0)
+    assert te.estimate.stiffness == pytest.approx(400.0, rel=1e-3)
