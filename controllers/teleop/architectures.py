@@ -195,7 +195,10 @@ class TimeDomainPassivityParams:
 
     Attributes:
         force_gain: kf of the underlying position-force law.
-        max_damping_Ns_per_m: cap on alpha (N s/m); inf for none.
+        max_damping_Ns_per_m: cap on alpha (N s/m), the damping that takes the master's force down to what the energy
+            budget allows, applied where that is a damping (handle moving, alpha > 0; a capped step may then exceed
+            the budget); with the handle at rest, or where the budget reverses the force, the budget alone sets the
+            force. inf (default): no cap, the observer's bound always holds.
         max_admittance_m_per_Ns: cap on |beta| (m/(N s)); inf for none.
         enabled: False runs the observers only (to see what the controllers would correct).
     """
