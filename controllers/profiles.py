@@ -26,20 +26,32 @@ class ProfileState:
 
 
 class TrapezoidalProfile:
-    """Rest-to-rest move from `start` to `target` with |v| <= v_max, accel a_acc, decel a_dec.
+    """Move from `start` to `target`, ending at rest, with |v| <= v_max, accel a_acc, decel a_dec.
 
     Triangular when the distance is too short to reach v_max. Units are the caller's (rad, m, ...).
+    `start_velocity` (signed; default 0, a rest-to-rest move) starts the move while moving, as a drive's
+    profile generator takes a new set-point mid-move ("change set immediately"): toward the target it
+    accelerates (or slows to v_max) and then brakes as late as it can; moving away from the target, or too
+    fast to stop before it, it first brakes to rest at a_dec and then moves rest-to-rest.
     """
 
     def __init__(self, start: float, target: float, v_max: float, a_acc: float, a_dec: float | None = None,
-                 t0: float = 0.0) -> None:
+                 t0: float = 0.0, start_velocity: float = 0.0) -> None:
         a_dec = a_acc if a_dec is None else a_dec
         _check("v_max", v_max)
         _check("a_acc", a_acc)
         _check("a_dec", a_dec)
         if not (math.isfinite(start) and math.isfinite(target)):
             raise ValueError(f"start and target must be finite, got {start!r}, {target!r}")
+        if not math.isfinite(start_velocity):
+            raise ValueError(f"start_velocity must be finite, got {start_velocity!r}")
         self.start, self.target, self.t0 = float(start), float(target), float(t0)
+        self.start_velocity = float(start_velocity)
+        #: (duration s, acceleration) pieces from (start, start_velocity); None: the rest-to-rest closed form below
+        self._segments: list[tuple[float, float]] | None = None
+        if self.start_velocity != 0.0:
+            self._plan_from_moving(v_max, a_acc, a_dec)
+            return
         distance = abs(target - start)
         self.direction = 1.0 if target >= start else -1.0
         self.a_acc, self.a_dec = a_acc, a_dec
@@ -55,6 +67,47 @@ class TrapezoidalProfile:
         self._d_acc, self._d_cruise = d_acc, self.v_peak * self.t_cruise
         self.duration = self.t_acc + self.t_cruise + self.t_dec
 
+    @staticmethod
+    def _rest_to_rest(distance: float, s: float, v_max: float, a_acc: float, a_dec: float) -> list[tuple[float, float]]:
+        v_peak = min(v_max, math.sqrt(2.0 * distance * a_acc * a_dec / (a_acc + a_dec))) if distance > 0 else 0.0
+        if v_peak == 0.0:
+            return []
+        cruise = max(0.0, (distance - 0.5 * v_peak**2 / a_acc - 0.5 * v_peak**2 / a_dec) / v_peak)
+        return [(v_peak / a_acc, s * a_acc), (cruise, 0.0), (v_peak / a_dec, -s * a_dec)]
+
+    def _plan_from_moving(self, v_max: float, a_acc: float, a_dec: float) -> None:
+        u = self.start_velocity
+        gap = self.target - self.start
+        s = 1.0 if gap > 0 else (-1.0 if gap < 0 else -math.copysign(1.0, u))
+        stop = u * u / (2.0 * a_dec)  # braking distance at a_dec
+        if u * s <= 0.0 or stop > abs(gap):
+            # moving away, or too fast to stop before the target: brake to rest, then a rest-to-rest move
+            brake = [(abs(u) / a_dec, -math.copysign(a_dec, u))]
+            rest = self.start + math.copysign(stop, u) - self.target
+            segs = brake + self._rest_to_rest(abs(rest), -1.0 if rest > 0 else 1.0, v_max, a_acc, a_dec)
+        else:
+            u, dist = abs(u), abs(gap)
+            if u > v_max:  # slow to v_max, cruise, brake
+                cruise = (dist - stop) / v_max
+                segs = [((u - v_max) / a_dec, -s * a_dec), (cruise, 0.0), (v_max / a_dec, -s * a_dec)]
+            else:  # from u up to the peak the distance allows (at most v_max), cruise, brake
+                v_peak = min(v_max, math.sqrt((2.0 * a_acc * a_dec * dist + a_dec * u * u) / (a_acc + a_dec)))
+                d_acc = (v_peak**2 - u * u) / (2.0 * a_acc)
+                cruise = max(0.0, (dist - d_acc - v_peak**2 / (2.0 * a_dec)) / v_peak)
+                segs = [((v_peak - u) / a_acc, s * a_acc), (cruise, 0.0), (v_peak / a_dec, -s * a_dec)]
+        self._segments = [(t, a) for t, a in segs if t > 0.0]
+        self.direction = s
+        self.a_acc, self.a_dec = a_acc, a_dec
+        self.duration = sum(t for t, _ in self._segments)
+        self.v_peak = max([abs(u)] + [abs(v) for v in self._segment_velocities()])
+
+    def _segment_velocities(self) -> list[float]:
+        v, out = self.start_velocity, []
+        for t, a in self._segments or []:
+            v += a * t
+            out.append(v)
+        return out
+
     @property
     def t_end(self) -> float:
         return self.t0 + self.duration
@@ -63,8 +116,17 @@ class TrapezoidalProfile:
         tau = t - self.t0
         s = self.direction
         if tau <= 0.0:
-            return ProfileState(self.start, 0.0, 0.0)
+            return ProfileState(self.start, self.start_velocity, 0.0)
         if tau >= self.duration:
+            return ProfileState(self.target, 0.0, 0.0)
+        if self._segments is not None:
+            p, v = self.start, self.start_velocity
+            for seg_t, a in self._segments:
+                if tau < seg_t:
+                    return ProfileState(p + v * tau + 0.5 * a * tau * tau, v + a * tau, a)
+                p += v * seg_t + 0.5 * a * seg_t * seg_t
+                v += a * seg_t
+                tau -= seg_t
             return ProfileState(self.target, 0.0, 0.0)
         if tau < self.t_acc:
             return ProfileState(self.start + s * 0.5 * self.a_acc * tau**2, s * self.a_acc * tau, s * self.a_acc)

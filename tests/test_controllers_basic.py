@@ -118,3 +118,29 @@ def test_tracking_observer_accepts_only_stable_sampled_settings():
         for k in range(2000):  # a 1 rad/s ramp
             v = obs.update(k * dt)
         assert v == pytest.approx(1.0, rel=1e-3)
+
+
+@pytest.mark.parametrize(("start", "target", "u"), [
+    (0.0, 1.0, 0.5),    # toward the target, below v_max
+    (0.0, 1.0, 3.0),    # toward the target, above v_max: slows to it
+    (0.0, 1.0, -1.0),   # moving away: brakes, comes back
+    (0.0, 0.05, 1.5),   # too fast to stop in time: overshoots, comes back
+    (0.3, 0.3, 0.8),    # no distance left, still moving
+])
+def test_trapezoid_started_while_moving_is_continuous_and_limited(start, target, u):
+    """Oracle: the profile's own velocity integrated numerically gives its position; it starts at the given velocity,
+    ends at rest on the target, and keeps |a| within the limits and |v| within max(v_max, |u|)."""
+    v_max, a, d = 2.0, 4.0, 5.0
+    p = TrapezoidalProfile(start, target, v_max, a, d, t0=0.2, start_velocity=u)
+    t = np.linspace(0.2, 0.2 + p.duration, 20001)
+    states = [p(x) for x in t]
+    pos = np.array([s.position for s in states])
+    vel = np.array([s.velocity for s in states])
+    acc = np.array([s.acceleration for s in states])
+    assert vel[0] == u and pos[0] == start
+    assert pos[-1] == target and vel[-1] == 0.0 and p(p.t_end + 1.0).position == target
+    integrated = start + np.concatenate([[0.0], np.cumsum(0.5 * (vel[1:] + vel[:-1]) * np.diff(t))])
+    np.testing.assert_allclose(pos, integrated, atol=1e-6)
+    assert np.max(np.abs(np.diff(vel))) < 1e-2  # no velocity jump
+    assert np.max(np.abs(acc)) <= max(a, d) + 1e-12
+    assert np.max(np.abs(vel)) <= max(v_max, abs(u)) + 1e-12

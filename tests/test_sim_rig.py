@@ -353,3 +353,22 @@ def test_a_quick_stop_in_velocity_mode_only_decelerates():
         b.quick_stop()
         peak = max(b.read().truth.axis_velocity_m_s[0] for _ in range(100))
         assert peak <= v0 * 1.02
+
+
+def test_a_new_profile_target_mid_move_carries_the_velocity_on():
+    """A new PPM set-point at cruise (the EPOS4's change-set-immediately) keeps the reference at the profile velocity
+    (200 rpm = 23.9 mm/s), with no braking current, and the axis ends on the new target."""
+    rig = RigParams()
+    b = SimBackend(rig)
+    b.reset(seed=0)
+    d = b.drives[0]
+    v_refs, currents = [], []
+    for k in range(700):
+        b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.010 if k < 20 else 0.0105, 0.0))
+        s = b.read()
+        v_refs.append(d.velocity_ref_rad_s / d.rad_per_m)
+        currents.append(s.motor_current_mA[0])
+    v_cruise = rig.drive.profile_velocity_rad_s / d.rad_per_m
+    assert np.allclose(v_refs[15:25], v_cruise, rtol=1e-9)
+    assert min(currents[15:30]) > 0  # no braking transient
+    assert s.truth.axis_position_m[0] == pytest.approx(0.0105, abs=20e-6) and s.status["fault"] == [None, None]

@@ -151,10 +151,13 @@ class HostMotion:
                 current = prof.target if (prof is not None and self.mode[k] is DriveMode.PROFILE_POSITION) \
                     else self.hold_rad[k]
                 if self.mode[k] is not DriveMode.PROFILE_POSITION or abs(current - value * self.rad_per_m[k]) > 1e-12:
+                    # a new target mid-move carries the profile's velocity on, as the drive's own generator does
+                    moving = prof is not None and self.mode[k] is DriveMode.PROFILE_POSITION and t_s < prof.t_end
                     self.mode[k] = DriveMode.PROFILE_POSITION
                     self.profile[k] = TrapezoidalProfile(self.ref_rad[k], value * self.rad_per_m[k],
                                                          d.profile_velocity_rad_s, d.profile_acceleration_rad_s2,
-                                                         d.profile_deceleration_rad_s2, t0=t_s)
+                                                         d.profile_deceleration_rad_s2, t0=t_s,
+                                                         start_velocity=prof(t_s).velocity if moving else 0.0)
             elif setpoints.mode is DriveMode.CYCLIC_POSITION:
                 self.mode[k] = DriveMode.CYCLIC_POSITION
                 self.csp_rad[k] = value * self.rad_per_m[k]

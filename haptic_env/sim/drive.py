@@ -82,14 +82,16 @@ class AxisDrive:
             )
 
     def command_profile_position(self, target_m: float) -> None:
-        """Start a trapezoidal move from the current reference to `target_m`, from rest: a new target during a
-        move restarts from standstill (the EPOS4's change-set-immediately carries the velocity on; not modelled)."""
+        """Start a trapezoidal move from the current reference to `target_m`. A new target during a profile move
+        carries the reference's velocity on (the EPOS4's change-set-immediately), not a restart from standstill."""
         d = self.params
         start = self.position_ref_rad
+        moving = self.mode is DriveMode.PROFILE_POSITION and self.profile is not None and \
+            self.quick_stop_from is None and self.time < self.profile.t_end
         self.mode = DriveMode.PROFILE_POSITION
         self.profile = TrapezoidalProfile(start, target_m * self.rad_per_m, d.profile_velocity_rad_s,
                                           d.profile_acceleration_rad_s2, d.profile_deceleration_rad_s2,
-                                          t0=self.time)
+                                          t0=self.time, start_velocity=self.velocity_ref_rad_s if moving else 0.0)
 
     def command_cyclic_position(self, target_m: float, period_s: float) -> None:
         """A CSP set-point to be reached at the end of the coming control period."""
