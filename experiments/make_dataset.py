@@ -32,7 +32,7 @@ from tqdm import tqdm
 from experiments.common import base_parser, prepare_out, print_table, write_summary
 from haptic_env.params import RigParams, phantom_preset
 from haptic_env.sim.deformation import deformation_pct
-from haptic_env.sim.model import RigModel
+from haptic_env.sim.model import RigModel, ensure_offscreen
 from haptic_env.sim.posing import pose_axes
 from haptic_env.sim.randomisation import ViewApplier, ViewRandomisation, degrade_image, draw_view
 from vision.classes import CLASS_NAMES, class_from_knife_position_m
@@ -63,6 +63,7 @@ def render_phantom_images(phantom: str, positions_m: np.ndarray, regime: ViewRan
     model = rm.model
     data = mujoco.MjData(model)
     applier = ViewApplier(model, rig.phantom.n_columns)
+    ensure_offscreen(model, resolution_px)
     renderer = mujoco.Renderer(model, height=resolution_px, width=resolution_px)
     noise_force = rig.ft_sensor.force_noise_N
     out: list[dict] = []

@@ -372,3 +372,28 @@ def test_a_new_profile_target_mid_move_carries_the_velocity_on():
     assert np.allclose(v_refs[15:25], v_cruise, rtol=1e-9)
     assert min(currents[15:30]) > 0  # no braking transient
     assert s.truth.axis_position_m[0] == pytest.approx(0.0105, abs=20e-6) and s.status["fault"] == [None, None]
+
+
+def test_frames_do_not_depend_on_the_offscreen_buffer_and_larger_frames_grow_it():
+    """The model's offscreen buffer is the camera's frame size; a backend asking for larger frames grows it, and a
+    128 px frame is the same in every pixel from a 128 px or a 256 px buffer."""
+    rig = RigParams()
+    small = SimBackend(rig)
+    small.reset(seed=0)
+    for _ in range(300):
+        small.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, 0.018, 0.0))
+        small.read()
+    assert small.model.vis.global_.offwidth == rig.camera.resolution_px
+    frame = small.render().copy()
+    big = SimBackend(rig, camera_resolution_px=256)
+    big.reset(seed=0)
+    assert big.render().shape == (256, 256, 3) and small.model.vis.global_.offwidth == 256  # the shared model grew
+    small.close()
+    again = SimBackend(rig)  # its renderer is made with the 256 px buffer now
+    again.reset(seed=0)
+    again.data.qpos[:] = small.data.qpos
+    again.data.qvel[:] = small.data.qvel
+    mujoco.mj_forward(again.model, again.data)
+    np.testing.assert_array_equal(again.render(), frame)
+    big.close()
+    again.close()

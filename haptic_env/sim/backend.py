@@ -18,7 +18,7 @@ from haptic_env.backend import AxisSetpoints, Backend, DriveMode, GroundTruth, S
 from haptic_env.params import RigParams
 from haptic_env.sim.deformation import area_loss_m2, deformation_from_loss_pct, reference_area_loss_m2
 from haptic_env.sim.drive import rig_drives
-from haptic_env.sim.model import RigModel
+from haptic_env.sim.model import RigModel, ensure_offscreen
 from haptic_env.sim.sensors import CurrentReadout, FTSensorModel
 
 _MODEL_CACHE: dict[RigParams, RigModel] = {}
@@ -271,6 +271,7 @@ class SimBackend(Backend):
         """The top camera's ROI frame (uint8, HxWx3, RGB) of the current state."""
         if self._renderer is None:
             n = self.camera_resolution_px
+            ensure_offscreen(self.model, n)
             self._renderer = mujoco.Renderer(self.model, height=n, width=n)
         self._renderer.update_scene(self.data, camera="top")
         return self._renderer.render()

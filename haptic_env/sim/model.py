@@ -89,10 +89,18 @@ def build_spec(rig: RigParams) -> mujoco.MjSpec:
     cx, cy = rig.camera.roi_center_m
     cam.pos = [cx, cy, rig.camera.height_m]
     cam.fovy = rig.camera.roi_fovy_deg
-    # the offscreen buffer is only as large as the largest frame asked for (a smaller buffer renders faster)
-    spec.visual.global_.offwidth = max(256, rig.camera.resolution_px)
-    spec.visual.global_.offheight = max(256, rig.camera.resolution_px)
+    # the offscreen buffer is only as large as the camera's frame: llvmpipe renders a 128 px frame 15-35 % faster
+    # from a 128 px buffer than from a 256 px one (the same pixels); a larger frame grows it (`ensure_offscreen`)
+    spec.visual.global_.offwidth = rig.camera.resolution_px
+    spec.visual.global_.offheight = rig.camera.resolution_px
     return spec
+
+
+def ensure_offscreen(model: mujoco.MjModel, size_px: int) -> None:
+    """Grow the model's offscreen buffer to hold a `size_px` square frame (a Renderer is sized when it is made)."""
+    g = model.vis.global_
+    g.offwidth = max(g.offwidth, size_px)
+    g.offheight = max(g.offheight, size_px)
 
 
 @dataclasses.dataclass
