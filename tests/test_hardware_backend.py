@@ -259,10 +259,71 @@ def test_homing_on_the_real_rig_path_returns_home_and_stops_on_a_fault(tmp_path)
         first._start(0)
         first._bring_up()
         first.rig_emulator.emulator.drive(first.node_ids[1]).inject_fault(0x5113)
-        with pytest.raises(RigSafetyStop, match="homing: node 2 .*EMCY 0x5113"):
+        with pytest.raises(RigSafetyStop, match="homing: node 2 .*EMCY 0x5113") as info:
             first._home()
+        # a quick stop timed on the backend's own clock, not a power cut after a failed PDO stop
+        assert math.isfinite(info.value.stopped_t_s)
     finally:
         first.close()
+
+
+def test_a_lost_drive_leaves_the_other_to_finish_its_quick_stop(tmp_path, monkeypatch):
+    """The tissue drive's TPDOs stop mid-move (its link is cut): the watchdog stops the rig, and the tool drive,
+    which still answers, ramps to rest before any power stage goes off (it had been disabled at ~100 rpm)."""
+    from haptic_env.hardware import epos4_emulator as emu_mod
+    from haptic_env.hardware.config import EMULATED_RIG_TOML, parse_rig_toml
+
+    cfg = parse_rig_toml(EMULATED_RIG_TOML.replace("cycle_timeout_ms = 2000", "cycle_timeout_ms = 20"))
+    b = CanBackend(RigParams(), cfg, record_dir=tmp_path / "rec")
+    cut = {"on": False}
+    send = emu_mod.Epos4DriveEmulator._send_tpdo
+
+    def maybe_send(self, *args, **kwargs):
+        if cut["on"] and self.node_id == b.node_ids[1]:
+            return None
+        return send(self, *args, **kwargs)
+
+    monkeypatch.setattr(emu_mod.Epos4DriveEmulator, "_send_tpdo", maybe_send)
+    speeds = []
+    try:
+        b.reset(seed=0)
+        tool = b.rig_emulator.emulator.drive(b.node_ids[0])
+        real_disable = b.master.disable
+
+        def watched_disable():
+            speeds.append(abs(tool._last_feedback.velocity_rpm))
+            return real_disable()
+
+        b.master.disable = watched_disable
+        with pytest.raises(RigSafetyStop, match="watchdog"):
+            for k in range(400):
+                cut["on"] = k >= 150
+                b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.01, 0.0))
+                b.read()
+        assert speeds and speeds[0] < 1.0  # at rest when the power stages went off
+    finally:
+        b.close()
+
+
+def test_a_safety_stop_flushes_every_recording(tmp_path):
+    """After a drive fault stops the rig, the CAN log, the F/T frames and the samples up to the stop are on disk
+    before anything is closed (a crash right after the stop loses none of them)."""
+    rec = tmp_path / "rec"
+    b = CanBackend(RigParams(), record_dir=rec)
+    try:
+        s = b.reset(seed=0)
+        with pytest.raises(RigSafetyStop):
+            for _ in range(400):
+                if s.t_s >= 0.1:
+                    b.inject_fault("following_error")
+                b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.02, 0.0))
+                s = b.read()
+        asc = (rec / "can.asc").read_text()
+        ft_rows = (rec / "ft_frames.csv").read_text().splitlines()
+        sample_rows = (rec / "samples.csv").read_text().splitlines()
+        assert asc.count(" Rx ") + asc.count(" Tx ") > 100 and len(ft_rows) > 50 and len(sample_rows) > 50
+    finally:
+        b.close()
 
 
 def test_replay_of_the_can_log_gives_identical_samples(tmp_path):

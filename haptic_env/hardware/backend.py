@@ -716,30 +716,68 @@ class CanBackend(Backend):
             return f"force limit: {force_N:.2f} N exceeds {cfg.safety.force_limit_N:.2f} N"
         return None
 
+    def _cycle_t_s(self, cycle: int) -> float:
+        """Run time (s) of a cycle; before the run's first sample (the first homing) the backend's own clock,
+        counted from the last cycle it saw."""
+        if hasattr(self.assembler, "cycle0"):
+            return self.assembler.t_s(cycle)
+        return self._t + (cycle - self._cycle) * self.control_period_s
+
     def _safety_stop(self, cause: str) -> None:
-        """Quick stop every drive, record when all of them left OPERATION ENABLED, raise RigSafetyStop."""
+        """Quick stop every drive, record when all of them left OPERATION ENABLED, flush the recordings, raise
+        RigSafetyStop. A drive that no longer answers (lost) does not cut the others' ramps short: the SYNCs go on
+        until every drive that still answers stands still, and only then are the drives disabled over SDO."""
         detected = self._t
         stopped = math.nan
         logger.warning("safety stop at t=%.4f s: %s", detected, cause)
+        lost = False
+        silent = 0
         try:
             for d in self.master.drives:
                 d.set_controlword(0x0002)
+            # once a drive is known to be missing, a cycle waits only a few periods for the others' frames
+            short = min(self.config.can.cycle_timeout_s, 5.0 * self.control_period_s)
             for _ in range(int(1.0 / self.control_period_s)):
-                self.master.step(timeout_s=self.config.can.cycle_timeout_s)
-                c = self.decoder.get(self.decoder.last_complete)
-                assert c is not None
-                states = [decode_statusword(sw) for sw in c.statuswords]
-                if math.isnan(stopped) and all(s is not DriveState.OPERATION_ENABLED for s in states):
-                    stopped = self.assembler.t_s(c.cycle)
-                    # the first cycle after detection at which every drive was out of operation enabled
-                if all(s is not DriveState.QUICK_STOP_ACTIVE or c.statuswords[k] & (1 << 10)
-                       for k, s in enumerate(states)) and not math.isnan(stopped):
+                try:
+                    self.master.step(timeout_s=short if lost else self.config.can.cycle_timeout_s)
+                    c = self.decoder.get(self.decoder.last_complete)
+                    assert c is not None
+                    cycle, words, answered = c.cycle, c.statuswords, [True] * len(c.statuswords)
+                except LockStepTimeout:
+                    # a lost drive sends nothing, so the cycle never completes: go on with the drives that answered
+                    lost = True
+                    cycle, words, answered = self.decoder.cycle, self.decoder.latest_statuswords(), \
+                        self.decoder.answered_open_cycle()
+                    silent = silent + 1 if not any(answered) else 0
+                    if silent >= self.config.can.max_missed_cycles:
+                        break  # no drive answers at all (the bus is gone): disable over SDO / NMT below
+                states = [decode_statusword(sw) for sw in words]
+                live = [k for k, ok in enumerate(answered) if ok]
+                if math.isnan(stopped) and all(states[k] is not DriveState.OPERATION_ENABLED for k in live) and live:
+                    stopped = self._cycle_t_s(cycle)
+                    # the first cycle after detection at which every answering drive was out of operation enabled
+                if not math.isnan(stopped) and all(states[k] is not DriveState.QUICK_STOP_ACTIVE or words[k] & (1 << 10)
+                                                   for k in live):
                     break
-        except Exception as exc:  # noqa: BLE001 - the bus may be the problem: disable by SDO / NMT instead
-            logger.warning("quick stop over PDO failed (%s); disabling the drives", exc)
+        except Exception as exc:  # noqa: BLE001 - the bus (or anything else) failed: disable by SDO / NMT instead
+            logger.warning("quick stop over PDO failed (%r); disabling the drives", exc)
+            lost = True
+        if lost:
+            # the answering drives' ramps are done (or nothing answers): let their position loops bring the axes to
+            # rest before the power stages go off (the quick-stop bit comes when the ramp's reference stops)
+            d = self.rig.drive
+            settle_s = max(0.05, 4.0 * d.profile_velocity_rad_s / d.quick_stop_deceleration_rad_s2)
+            short = min(self.config.can.cycle_timeout_s, 5.0 * self.control_period_s)
+            for _ in range(int(round(settle_s / self.control_period_s)) if silent == 0 else 0):
+                try:
+                    self.master.step(timeout_s=short)
+                except LockStepTimeout:
+                    pass
+                except Exception:  # noqa: BLE001 - the bus went: disable now
+                    break
             try:
                 self.master.disable()
-            except Exception as exc2:  # noqa: BLE001
+            except Exception as exc2:  # noqa: BLE001 - nothing more can be done from here
                 logger.error("could not disable the drives: %s", exc2)
         # the drives that had left operation enabled by themselves before the stop
         first = self._first_all_out(detected)
@@ -747,7 +785,11 @@ class CanBackend(Backend):
             stopped = first if math.isnan(stopped) else min(stopped, first)
         self._stop = RigSafetyStop(cause, detected, stopped)
         self.last_stop = {"cause": cause, "detected_t_s": detected, "stopped_t_s": stopped}
-        self.sample_recorder.flush()
+        for rec in (self.sample_recorder, self.ft_recorder, self.can_recorder):  # the stop's record reaches the disk
+            try:
+                rec.flush()
+            except Exception as exc:  # noqa: BLE001 - a failing disk must not hide the stop
+                logger.error("could not flush %s: %s", type(rec).__name__, exc)
         raise self._stop
 
     def _first_all_out(self, t_s: float) -> float | None:

@@ -435,6 +435,11 @@ class BusDecoder(can.Listener):
         with self._lock:
             return list(self._statuswords)
 
+    def answered_open_cycle(self) -> list[bool]:
+        """Per drive: whether a cyclic TPDO of the cycle still open (not complete: a drive is missing) arrived."""
+        with self._lock:
+            return [g > 0 for g in self._got] if self._open is not None else [False] * len(self.node_ids)
+
 
 def decode_log(path: Path, decoder: BusDecoder) -> BusDecoder:
     """Feed every frame of a CAN log (`can.LogReader`: .asc, .blf, .log) to `decoder`."""
