@@ -209,7 +209,7 @@ def test_ft_frames_flagged_invalid_are_recorded_but_not_used_and_a_recording_is_
         b.sensor.read_until_bytes = flagged
         s = drive(b, 1)[0]
         assert not s.wrench_fresh and s.status["ft_invalid_frames"] == s.status["ft_frames"] > 0
-        with pytest.raises(RigSafetyStop, match="no valid frame"):
+        with pytest.raises(RigSafetyStop, match="no valid frame .*flagged INVALID by the sensor"):
             drive(b, 200)
     finally:
         b.close()
@@ -512,3 +512,43 @@ def test_csv_recorder_writes_what_csv_writes(tmp_path):
     rec.close()
     back = read_csv(tmp_path / "num.csv")
     assert back["b"] == [float(r[1]) for r in rows] and back["c"] == [r[2] for r in rows]
+
+
+def test_a_stalled_camera_counts_its_missed_frames(monkeypatch):
+    """VideoCapture.read() blocks (a stalled USB link): poll counts the frame periods since the last frame, so the
+    watchdog's max_dropped_frames trips (it had stayed at 1 however long the stall)."""
+    import threading
+    import types
+
+    from haptic_env.hardware.camera import OpenCVCamera
+
+    stall = threading.Event()
+
+    class StallingCapture:
+        def __init__(self, *args):
+            self.n = 0
+
+        def isOpened(self):  # noqa: N802 - OpenCV's name
+            return True
+
+        def read(self):
+            if self.n >= 3:
+                stall.wait()
+            self.n += 1
+            time.sleep(1 / 30)
+            return True, np.zeros((4, 4, 3), np.uint8)
+
+        def release(self):
+            stall.set()
+
+    monkeypatch.setitem(sys.modules, "cv2", types.SimpleNamespace(VideoCapture=StallingCapture, COLOR_BGR2RGB=4,
+                                                                   cvtColor=lambda img, code: img))
+    cam = OpenCVCamera(0, 30.0)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.6:
+            cam.poll(time.monotonic() - t0)
+            time.sleep(0.01)
+        assert cam.consecutive_drops >= 8  # about 0.45 s without a frame at 30 Hz
+    finally:
+        cam.close()

@@ -75,6 +75,8 @@ def test_rig_section_overrides_rig_params():
         (lambda d: d["calibration"].update(ft_bias=[0, 0, 0]), r"calibration\.ft_bias"),
         (lambda d: d["calibration"].update(tool_counts_per_mm=571.4), r"calibration: unknown key"),
         (lambda d: d["can"].update(heartbeat_clock="gps"), r"can\.heartbeat_clock"),
+        (lambda d: d["can"].update(drive_heartbeat_ms=0), r"can\.drive_heartbeat_ms"),
+        (lambda d: d["can"].update(drive_heartbeat_ms=250), r"can\.drive_heartbeat_ms"),
         (lambda d: d["safety"].update(force_limit_N=-1), r"safety\.force_limit_N"),
         (lambda d: d.update(extra={}), r"<top level>: unknown key"),
     ],

@@ -152,6 +152,9 @@ def test_identity_and_pdo_maps_read_back_from_emulator():
             assert tpdo1.valid and tpdo1.cob_id == 0x180 + nid and tpdo1.transmission_type == 1
             assert tpdo1.entries == ((0x6041, 0, 16), (0x6064, 0, 32), (0x30D2, 1, 16))
             assert not any(c.valid for c in e.rpdo_configs() + e.tpdo_configs() if c.number > 1)
+            # the unused RPDOs keep their CiA 301 default COB-IDs (0x300 / 0x400 / 0x500 + id), marked not valid
+            assert [e.value(0x1400 + n - 1, 1) for n in (2, 3, 4)] == [(0x100 * (n + 1) + nid) | 0x80000000
+                                                                       for n in (2, 3, 4)]
             assert [e.value(0x1600, s) for s in range(0, 3)] == [2, 0x60400010, 0x607A0020]
             assert [e.value(0x1A00, s) for s in range(0, 4)] == [3, 0x60410010, 0x60640020, 0x30D20110]
             # and over SDO, as any master would see it

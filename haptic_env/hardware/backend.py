@@ -377,6 +377,7 @@ class _Watch:
     missed: int = 0
     last_ft_cycle: int = 0
     crc0: int = 0
+    invalid_since_valid: int = 0  # F/T frames the sensor flagged INVALID since its last valid one
 
 
 class CanBackend(Backend):
@@ -650,6 +651,8 @@ class CanBackend(Backend):
         self.sample_recorder.write(sample_row(sample, force))
         self._last_sample = sample
         self._cycle_wall.append(time.perf_counter() - w0)
+        w = self._watch
+        w.invalid_since_valid = 0 if sample.wrench_fresh else w.invalid_since_valid + sample.status["ft_invalid_frames"]
         cause = self._check(data, sample.wrench_fresh, force)
         if cause is not None:
             self._safety_stop(cause)
@@ -707,7 +710,9 @@ class CanBackend(Backend):
         silent_s = (data.cycle - self._watch.last_ft_cycle) * self.control_period_s
         if silent_s > cfg.ft_sensor.timeout_s + 1e-12:
             crc = self.sensor.parser.crc_errors + self.sensor.parser.rejected_candidates - self._watch.crc0
-            why = f"{crc} corrupted frames (CRC errors)" if crc else "silent"
+            invalid = self._watch.invalid_since_valid
+            why = (f"{crc} corrupted frames (CRC errors)" if crc else
+                   f"{invalid} frame(s) flagged INVALID by the sensor" if invalid else "silent")
             return f"F/T sensor: no valid frame for {silent_s * 1e3:.0f} ms: {why}"
         cam = self.camera
         if cam is not None and cfg.camera.max_dropped_frames and cam.consecutive_drops >= cfg.camera.max_dropped_frames:

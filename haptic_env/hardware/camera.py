@@ -120,7 +120,7 @@ class OpenCVCamera:
                 if self._last_frame_wall is not None:
                     gap = int((now - self._last_frame_wall) / self.frame_period_s - 0.5)
                     if gap > 0:
-                        self.dropped_frames += gap
+                        self.dropped_frames += gap  # (a stall the watchdog saw in poll counts here, once)
                 self._last_frame_wall = now
                 self.consecutive_drops = 0
                 index += 1
@@ -130,9 +130,11 @@ class OpenCVCamera:
     def poll(self, t_s: float) -> CameraFrame | None:
         with self._lock:
             frame = self._latest
-            if self._last_frame_wall is not None and time.monotonic() - self._last_frame_wall > \
-                    1.5 * self.frame_period_s:
-                self.consecutive_drops = max(self.consecutive_drops, 1)
+            if self._last_frame_wall is not None:
+                # a stalled read() blocks the grabber: the frames missed so far are the elapsed frame periods
+                missed = int((time.monotonic() - self._last_frame_wall) / self.frame_period_s - 0.5)
+                if missed > self.consecutive_drops:
+                    self.consecutive_drops = missed
         if frame is None or frame.index == self._delivered:
             return None
         self._delivered = frame.index

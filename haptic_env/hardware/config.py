@@ -323,6 +323,12 @@ def parse_rig_config(data: Mapping[str, Any]) -> RigConfig:
         cycle_timeout_s=_ms(c, "cycle_timeout_ms", 1, 10_000, 50),
         max_missed_cycles=c.integer("max_missed_cycles", 1, 1000, 3),
     )
+    if not 0 < can_cfg.drive_heartbeat_period_s < can_cfg.heartbeat_timeout_s:
+        # the backend watches the drives' heartbeats: off (0), or no faster than the timeout, every run would stop
+        raise RigConfigError(
+            f"can.drive_heartbeat_ms ({can_cfg.drive_heartbeat_period_s * 1e3:g}) must be > 0 and below "
+            f"can.heartbeat_timeout_ms ({can_cfg.heartbeat_timeout_s * 1e3:g}): the backend watches it"
+        )
     if can_cfg.heartbeat_clock not in ("wall", "sync"):
         raise RigConfigError(f"can.heartbeat_clock: must be 'wall' or 'sync', got {can_cfg.heartbeat_clock!r}")
     if can_cfg.heartbeat_timeout_s <= can_cfg.master_heartbeat_period_s:

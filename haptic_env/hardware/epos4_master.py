@@ -476,7 +476,7 @@ class Epos4Drive:
         rp.enabled = True
         rp.save()
         for n in range(2, 5):
-            node.rpdo[n].com_record[1].raw = (0x100 * n + nid) | PDO_NOT_VALID
+            node.rpdo[n].com_record[1].raw = (0x100 * (n + 1) + nid) | PDO_NOT_VALID  # CiA 301: RPDOn 0x100 (n+1)
         for n in range(1, 5):
             tp = node.tpdo[n]
             if n <= len(self.tpdo_layouts):
