@@ -103,6 +103,9 @@ def fit(model, demos: Demonstrations, gradient_steps: int, batch_size: int, lear
     `gradient_steps` Adam steps on minibatches drawn at random (a fixed cost however much data DAgger adds)."""
     import torch
 
+    if not (isinstance(gradient_steps, int) and gradient_steps >= 1):
+        raise ValueError(f"gradient_steps must be a positive integer, got {gradient_steps!r}")
+
     policy = model.policy
     obs, act, ret = demos.arrays()
     obs_t, act_t, ret_t = (torch.as_tensor(a) for a in (obs, act, ret))

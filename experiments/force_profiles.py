@@ -156,10 +156,13 @@ def plot_profiles(records: dict[str, ProbeRecord], rig: RigParams, out: Path) ->
 def main(argv: list[str] | None = None) -> dict:
     parser: argparse.ArgumentParser = base_parser(__doc__.splitlines()[0])
     parser.add_argument("--tissue", default="ecoflex10,ecoflex30", help="comma-separated phantom presets")
-    parser.add_argument("--backend", default="sim", help="sim (default), can or replay")
+    parser.add_argument("--backend", default="sim", choices=("sim", "can"),
+                        help="sim (default) or can (a recording per phantom goes to OUT/recording_<phantom>)")
     args = parser.parse_args(argv)
-    out = prepare_out(args.out)
     tissues = [s.strip() for s in args.tissue.split(",") if s.strip()]
+    if not tissues:
+        parser.error(f"--tissue names no phantom: {args.tissue!r}")
+    out = prepare_out(args.out)
     probe = PaperProbe.quick() if args.quick else PaperProbe()
     summary: dict = {"backend": args.backend, "quick": args.quick, "seed": args.seed}
     records: dict[str, ProbeRecord] = {}
@@ -169,7 +172,10 @@ def main(argv: list[str] | None = None) -> dict:
         n_steps += int(round(probe.t_end_s / rig.control_period_s))
     with tqdm(total=n_steps, desc="probing", unit="step", mininterval=0.5) as bar:
         for name, rig in rigs.items():
-            backend = make_backend(args.backend, rig, **backend_options(args.backend, out, name))
+            options = backend_options(args.backend, out, name)
+            if "record_dir" in options:  # which recording these figures come from (a rerun takes a new one)
+                summary.setdefault("record_dirs", {})[name] = str(options["record_dir"])
+            backend = make_backend(args.backend, rig, **options)
             try:
                 rec = run_probe(backend, probe.setpoint, probe.t_end_s, out / f"timeseries_{name}.csv",
                                 seed=args.seed, progress=bar.update)

@@ -70,6 +70,10 @@ def test_pretrain_rejects_unknown_keys_and_bad_specs():
         load_demonstrator("no_colon_here")
     with pytest.raises(ValueError, match="unknown pretrain keys"):
         pretrain(None, None, {"demonstrator": "x:y", "epochs": 3}, gamma=0.99)
+    from experiments.behaviour_cloning import fit
+
+    with pytest.raises(ValueError, match="gradient_steps"):  # no fit at all must not report perfect losses
+        fit(None, None, 0, 64, 1e-3, -1.0)
 
 
 def test_sparse_scan_demonstrator_finds_the_inclusion_with_three_probes():

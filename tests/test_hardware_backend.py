@@ -421,6 +421,11 @@ def test_force_profiles_on_the_can_backend_match_the_simulation(tmp_path):
     for key in ("contact_position_mm", "mean_dwell_force_N", "force_step_N", "peak_force_N", "probe_duration_s"):
         assert can["ecoflex10"][key] == pytest.approx(sim["ecoflex10"][key], rel=0.05), key
     assert (tmp_path / "can" / "recording_ecoflex10" / "can.asc").exists()
+    assert can["record_dirs"]["ecoflex10"] == str(tmp_path / "can" / "recording_ecoflex10")
+    for bad in (["--tissue", ","], ["--backend", "replay"]):  # refused before anything is written
+        with pytest.raises(SystemExit):
+            force_profiles.main(["--out", str(tmp_path / "bad"), "--quick", *bad])
+    assert not (tmp_path / "bad").exists()
 
 
 # ---------------------------------------------------------------------------------------- recording
