@@ -18,7 +18,10 @@ Keys of summary.json:
   env_image_steps_per_s the same in state+image mode
   env_overhead_ratio    wall time of those state-mode steps (resets included) over the time spent in the
                         backend (reads, camera frames) and the estimators (force, vision) during them
-Each figure is the median of `repeats` timed runs (wall clock, one process, one core).
+Timing (wall clock, one process, one core): physics, backend, render, Kalman and estimator figures are the median
+of 3 timed runs; cnn_inference_ms the median of 300 single frames after 20 warm-up frames; the env figures one
+`benchmark_step` run of 8 s each (2 s with --quick); the teleop factors the median of 3 runs after a warm-up one
+(one run with --quick). The seeds are fixed (0), so that runs on different days compare.
 """
 
 from __future__ import annotations
@@ -96,7 +99,8 @@ def bench_render(quick: bool) -> dict[str, float]:
 
 
 def bench_kalman(quick: bool) -> dict[str, float]:
-    """One Kalman fusion update (both measurements), and one full estimator update on recorded samples."""
+    """One Kalman fusion update (the current-based force every step, the F/T force on 4 of 5), and one full
+    estimator update on recorded samples."""
     from haptic_env.estimation import RigEstimator, calibrate
 
     b = SimBackend(RigParams())
@@ -225,7 +229,7 @@ BENCHMARKS.append(bench_teleop)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = base_parser(__doc__.splitlines()[0])
+    parser = base_parser(__doc__.splitlines()[0], seed=False)
     args = parser.parse_args(argv)
     out = prepare_out(args.out)
     summary: dict = {}

@@ -15,12 +15,14 @@ from typing import IO, Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def base_parser(description: str) -> argparse.ArgumentParser:
-    """An argument parser with the options every study takes: --out, --quick, --seed."""
+def base_parser(description: str, seed: bool = True) -> argparse.ArgumentParser:
+    """An argument parser with the options every study takes: --out, --quick, --seed (not for a study whose
+    seeds are fixed, `seed=False`)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
     parser.add_argument("--quick", action="store_true", help="a run small enough for a test")
-    parser.add_argument("--seed", type=int, default=0, help="seed of every random generator")
+    if seed:
+        parser.add_argument("--seed", type=int, default=0, help="seed of every random generator")
     return parser
 
 
@@ -42,7 +44,8 @@ def new_recording_dir(out: Path, name: str) -> Path:
 
 class TimeSeriesWriter:
     """A CSV time series written as the run goes, flushed at least every `flush_s` seconds of wall
-    time, so a killed run leaves every sample up to the kill readable. Columns are fixed at creation;
+    time, so a killed run leaves every sample up to its last flush readable (at most `flush_s` before the
+    last write; `close` writes the rest). Columns are fixed at creation;
     values are SI unless the column name says otherwise."""
 
     def __init__(self, path: Path, columns: Sequence[str], flush_s: float = 1.0) -> None:
