@@ -557,3 +557,76 @@ def test_a_stalled_camera_counts_its_missed_frames(monkeypatch):
         assert cam.consecutive_drops >= 8  # about 0.45 s without a frame at 30 Hz
     finally:
         cam.close()
+
+
+def test_replay_of_a_stopped_run_ends_where_the_live_run_stopped(tmp_path):
+    """A run that a drive fault stopped replays to the same last sample and then raises the same RigSafetyStop (it
+    had gone on through the stop's and the next bring-up's cycles)."""
+    rec = tmp_path / "rec"
+    live = CanBackend(RigParams(), record_dir=rec)
+    samples = []
+    try:
+        live.reset(seed=0)
+        with pytest.raises(RigSafetyStop) as stop:
+            for k in range(400):
+                if k == 200:
+                    live.inject_fault("following_error")
+                live.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.01, 0.0))
+                samples.append(live.read())
+        live.reset(seed=1)
+        drive(live, 30)
+    finally:
+        live.close()
+    replay = make_backend("replay", RigParams(), record_dir=rec, check_commands=False)
+    replay.reset(seed=0)
+    got = [replay.read() for _ in samples]
+    assert [s.encoder_counts.tolist() for s in got] == [s.encoder_counts.tolist() for s in samples]
+    with pytest.raises(RigSafetyStop) as again:
+        replay.read()
+    assert again.value.cause == stop.value.cause
+    replay.reset(seed=1)  # the next run still replays
+    assert replay.read().t_s > 0
+
+
+def test_a_missed_cycle_is_skipped_by_replay_and_spans_two_periods_in_the_velocity(tmp_path, monkeypatch):
+    """One TPDO lost: the live lock-step waits for the next cycle (tolerated below max_missed_cycles). Its velocity
+    is the distance over the two periods (it had doubled), and the replay gives the same samples past the gap."""
+    from haptic_env.hardware import epos4_emulator as emu_mod
+    from haptic_env.hardware.config import EMULATED_RIG_TOML, parse_rig_toml
+
+    cfg = parse_rig_toml(EMULATED_RIG_TOML.replace("cycle_timeout_ms = 2000", "cycle_timeout_ms = 20"))
+    rec = tmp_path / "rec"
+    b = CanBackend(RigParams(), cfg, record_dir=rec)
+    drop = {"armed": False}
+    send = emu_mod.Epos4DriveEmulator._send_tpdo
+
+    def dropping(self, c, *args, **kwargs):
+        if drop["armed"] and self.node_id == b.node_ids[0] and c.number == 1:
+            drop["armed"] = False
+            return None
+        return send(self, c, *args, **kwargs)
+
+    monkeypatch.setattr(emu_mod.Epos4DriveEmulator, "_send_tpdo", dropping)
+    live = []
+    try:
+        s = b.reset(seed=3)
+        for k in range(250):
+            drop["armed"] = drop["armed"] or k == 150
+            b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.015 if s.t_s >= 0.05 else 0.0, 0.0))
+            s = b.read()
+            live.append(s)
+    finally:
+        b.close()
+    cycles = [s.status["cycle"] for s in live]
+    gap = next(i for i in range(1, len(cycles)) if cycles[i] - cycles[i - 1] == 2)
+    m = RigParams().tool_axis.m_per_increment
+    dx = (live[gap].encoder_counts[0] - live[gap - 1].encoder_counts[0]) * m
+    assert live[gap].status["velocity_m_s"][0] == pytest.approx(dx / 0.002, rel=1e-12)
+    replay = make_backend("replay", RigParams(), record_dir=rec)
+    s = replay.reset(seed=3)
+    got = []
+    for _ in live:
+        replay.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.015 if s.t_s >= 0.05 else 0.0, 0.0))
+        s = replay.read()
+        got.append(s)
+    assert [g.status["cycle"] for g in got] == cycles

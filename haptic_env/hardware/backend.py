@@ -248,6 +248,7 @@ class SampleAssembler:
         self._track_faults(cycle0)
         counts = self.counts(cycle0)
         self.prev_counts = (int(counts[0]), int(counts[1]))
+        self.prev_cycle = cycle0.cycle
         return self._sample(cycle0, counts, [], [float(c) * m for c, m in zip(counts, self.m_per_inc, strict=True)],
                             [True, True], None, None)
 
@@ -294,6 +295,9 @@ class SampleAssembler:
         p0, p1 = self.prev_counts
         pos0, pos1 = float(c0) * m0, float(c1) * m1
         self.prev_counts = (c0, c1)
+        # over the cycles since the last sample: a cycle the lock-step missed (no frames) spans two periods
+        span_s = max(1, c.cycle - self.prev_cycle) * self.period_s
+        self.prev_cycle = c.cycle
         states = [_state_name(sw) for sw in c.statuswords]
         status = {
             "fault": list(self.fault),
@@ -303,7 +307,7 @@ class SampleAssembler:
             "ft_status": self.ft_status,
             "statusword": list(c.statuswords),
             "drive_state": states,
-            "velocity_m_s": [float(c0 - p0) * m0 / self.period_s, float(c1 - p1) * m1 / self.period_s],
+            "velocity_m_s": [float(c0 - p0) * m0 / span_s, float(c1 - p1) * m1 / span_s],
             "ft_frames": n_frames,
             "ft_invalid_frames": n_frames - len(frames),
             "cycle": c.cycle,
@@ -428,6 +432,8 @@ class CanBackend(Backend):
         self._closed = False
         self._stop: RigSafetyStop | None = None
         self._runs: list[dict[str, Any]] = []
+        self._run_active = False
+        self._returned_cycle = 0  # the cycle of the last sample read() returned
         self._cycle_wall: list[float] = []
         self._skip_rpdo = False
         self._setpoint_offset_inc = [0, 0]
@@ -497,6 +503,7 @@ class CanBackend(Backend):
         if not self._started:
             self._start(seed)
         self._stop = None
+        self._run_active = False  # until the run's first sample (a stop while homing belongs to no run)
         self._skip_rpdo = False
         self._setpoint_offset_inc = [0, 0]
         # A node reset restarts the drives' position counters where the axes stand; after the first bring-up
@@ -521,6 +528,8 @@ class CanBackend(Backend):
         self._watch = _Watch(last_ft_cycle=cycle0.cycle, crc0=self.sensor.parser.crc_errors)
         self.latest_frame = None
         self._runs.append({"cycle0": cycle0.cycle, "seed": seed})
+        self._run_active = True
+        self._returned_cycle = cycle0.cycle
         self._write_run_json()
         self.sample_recorder.write(sample_row(sample, math.nan))
         self._last_sample = sample
@@ -656,6 +665,7 @@ class CanBackend(Backend):
         cause = self._check(data, sample.wrench_fresh, force)
         if cause is not None:
             self._safety_stop(cause)
+        self._returned_cycle = data.cycle
         return sample
 
     @property
@@ -790,6 +800,14 @@ class CanBackend(Backend):
             stopped = first if math.isnan(stopped) else min(stopped, first)
         self._stop = RigSafetyStop(cause, detected, stopped)
         self.last_stop = {"cause": cause, "detected_t_s": detected, "stopped_t_s": stopped}
+        if self._run_active:
+            # the run's last sampled cycle and why it stopped: a replay ends there and raises the same stop
+            self._runs[-1]["stop"] = {"after_cycle": self._returned_cycle, **self.last_stop}
+            self._run_active = False
+            try:
+                self._write_run_json()
+            except OSError as exc:
+                logger.error("could not write run.json: %s", exc)
         for rec in (self.sample_recorder, self.ft_recorder, self.can_recorder):  # the stop's record reaches the disk
             try:
                 rec.flush()
@@ -913,6 +931,7 @@ class ReplayBackend(Backend):
         self.decoder = decode_log(self.record_dir / self.meta["can_log"],
                                   BusDecoder(self.node_ids, layout_from_json(self.meta["rpdo"]), tpdos))
         self.frames = frames_by_cycle(read_csv(self.record_dir / "ft_frames.csv"))
+        self._last_recorded = max(self.decoder.cycles, default=0)
         self.motion = HostMotion(self.rig, self.control_period_s)
         self.monitor = ForceMonitor(self.rig, calibration)
         self.assembler = SampleAssembler(self.rig, self.control_period_s, self.meta["home_offset_inc"],
@@ -935,6 +954,7 @@ class ReplayBackend(Backend):
         self._cycle = c0.cycle
         self._t = 0.0
         self._end = runs[self._run + 1]["cycle0"] if self._run + 1 < len(runs) else math.inf
+        self._stop_record = run.get("stop")  # the live run stopped after returning this cycle's sample
         self._last_target = [int(sample.encoder_counts[k]) + self.assembler.home[k] for k in range(2)]
         return sample
 
@@ -942,8 +962,14 @@ class ReplayBackend(Backend):
         self.motion.command(setpoints, self._t)
 
     def read(self, with_image: bool = False, with_truth: bool = True) -> Sample:
+        stop = self._stop_record
+        if stop is not None and self._cycle >= stop["after_cycle"]:
+            raise RigSafetyStop(stop["cause"], stop["detected_t_s"], stop["stopped_t_s"])  # where the live run stopped
         cycle = self._cycle + 1
         c = self.decoder.cycles.get(cycle)
+        while c is None and cycle < min(self._end, self._last_recorded):
+            cycle += 1  # a cycle the live lock-step missed (it waited for the next one): the read is the next one
+            c = self.decoder.cycles.get(cycle)
         if c is None or cycle >= self._end:
             raise EOFError(f"the recorded run ends at cycle {self._cycle} (t = {self._t:.4f} s)")
         inc, ref_m, reached = self.motion.step(self._t)
