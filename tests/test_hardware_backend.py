@@ -630,3 +630,23 @@ def test_a_missed_cycle_is_skipped_by_replay_and_spans_two_periods_in_the_veloci
         s = replay.read()
         got.append(s)
     assert [g.status["cycle"] for g in got] == cycles
+
+
+def test_replay_applies_the_recorded_configs_rig_section(tmp_path):
+    """A lab config's [rig] overrides (here the profile velocity) shape the live run; run.json keeps them and the
+    replay applies them, so the commands check out (it had replayed with the default rig: ReplayMismatch)."""
+    from haptic_env.hardware.config import EMULATED_RIG_TOML, parse_rig_toml
+
+    cfg = parse_rig_toml(EMULATED_RIG_TOML + "\n[rig]\n[rig.drive]\nprofile_velocity_rpm = 100.0\n")
+    rec = tmp_path / "rec"
+    live = CanBackend(RigParams(), cfg, record_dir=rec)
+    try:
+        live.reset(seed=0)
+        samples = drive(live, 150, t_command_s=0.0)
+    finally:
+        live.close()
+    replay = make_backend("replay", RigParams(), record_dir=rec)
+    assert replay.rig.drive.profile_velocity_rpm == 100.0 == live.rig.drive.profile_velocity_rpm
+    replay.reset(seed=0)
+    got = drive(replay, 150, t_command_s=0.0)
+    assert [s.encoder_counts.tolist() for s in got] == [s.encoder_counts.tolist() for s in samples]

@@ -58,7 +58,7 @@ from haptic_env.params import RigParams
 from .bota import BotaReading, BotaSensor, BotaStatus
 from .camera import CameraFrame, OpenCVCamera, RenderedCamera
 from .cia402 import DriveState, decode_statusword, state_or_none
-from .config import RigConfig, drive_settings, emulated_config, load_rig_config
+from .config import RigConfig, RigSection, drive_settings, emulated_config, load_rig_config
 from .epos4_master import COMPACT_TPDOS, RPDO_CSP, Epos4Error, Epos4Master, LockStepTimeout, pdo_bus_load_pct
 from .epos4_od import fault_name
 from .recording import (
@@ -587,6 +587,7 @@ class CanBackend(Backend):
             "tpdos": [layout_to_json(t) for t in COMPACT_TPDOS], "sync_period_s": self.control_period_s,
             "home_offset_inc": list(cfg.calibration.home_offset_inc), "emulated": self.emulated,
             "can_log": f"can.{self.can_log_format}", "phantom": self.rig.phantom.name, "runs": self._runs,
+            "rig_section": cfg.rig.to_json(),  # the config's [rig] preset and overrides, which a replay applies
             "bitrate": cfg.can.bitrate,
         })
 
@@ -923,7 +924,10 @@ class ReplayBackend(Backend):
         import json
 
         self.meta = json.loads(meta_path.read_text())
-        self.rig = rig if rig is not None else RigParams()
+        section = self.meta.get("rig_section")
+        # the live backend's rig: the caller's (or the default) with the config's [rig] section on top
+        self.rig = RigSection(section["phantom"], section["overrides"]).apply(rig) if section else \
+            (rig if rig is not None else RigParams())
         self.control_period_s = float(self.meta["sync_period_s"])
         self.node_ids = tuple(self.meta["node_ids"])
         self.check_commands = check_commands

@@ -194,6 +194,18 @@ class RigSection:
     phantom: str | None = None
     overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
+    def apply(self, base: RigParams | None = None) -> RigParams:
+        """`base` (default RigParams()) with this section's phantom preset and overrides applied."""
+        rig = base if base is not None else RigParams()
+        if self.phantom is not None:
+            rig = rig.with_phantom(phantom_preset(self.phantom))
+        changes = {name: replace(getattr(rig, name), **values) for name, values in self.overrides.items()}
+        return replace(rig, **changes) if changes else rig
+
+    def to_json(self) -> dict[str, Any]:
+        """What `run.json` keeps of it (a replay applies the same section)."""
+        return {"phantom": self.phantom, "overrides": {k: dict(v) for k, v in self.overrides.items()}}
+
 
 @dataclass(frozen=True)
 class RigConfig:
@@ -213,13 +225,7 @@ class RigConfig:
 
     def rig_params(self, base: RigParams | None = None) -> RigParams:
         """`base` (default RigParams()) with the file's phantom preset and overrides applied."""
-        rig = base if base is not None else RigParams()
-        if self.rig.phantom is not None:
-            rig = rig.with_phantom(phantom_preset(self.rig.phantom))
-        changes = {}
-        for name, values in self.rig.overrides.items():
-            changes[name] = replace(getattr(rig, name), **values)
-        return replace(rig, **changes) if changes else rig
+        return self.rig.apply(base)
 
     def with_can(self, **changes: Any) -> RigConfig:
         """A copy with fields of the [can] table replaced (e.g. a unique virtual channel)."""
