@@ -248,8 +248,10 @@ def test_homing_on_the_real_rig_path_returns_home_and_stops_on_a_fault(tmp_path)
             return cycle(*args, **kwargs)
 
         b.master.cycle = faulting_cycle
-        with pytest.raises(RigSafetyStop, match="homing: node 1 .*EMCY 0x5113"):
+        with pytest.raises(RigSafetyStop, match="homing: node 1 .*EMCY 0x5113") as homing_stop:
             real_rig_reset()
+        # detected and stopped on one clock: the latency is the drive's reaction, not the homing's duration
+        assert 0 <= homing_stop.value.stopped_t_s - homing_stop.value.detected_t_s < 0.02
         assert all(d.state is not DriveState.OPERATION_ENABLED for d in b.rig_emulator.emulator.drives)
     finally:
         b.close()
@@ -275,11 +277,11 @@ def test_a_lost_drive_leaves_the_other_to_finish_its_quick_stop(tmp_path, monkey
 
     cfg = parse_rig_toml(EMULATED_RIG_TOML.replace("cycle_timeout_ms = 2000", "cycle_timeout_ms = 20"))
     b = CanBackend(RigParams(), cfg, record_dir=tmp_path / "rec")
-    cut = {"on": False}
+    cut = {"on": False, "tool_drop": False}
     send = emu_mod.Epos4DriveEmulator._send_tpdo
 
     def maybe_send(self, *args, **kwargs):
-        if cut["on"] and self.node_id == b.node_ids[1]:
+        if (cut["on"] and self.node_id == b.node_ids[1]) or (cut["tool_drop"] and self.node_id == b.node_ids[0]):
             return None
         return send(self, *args, **kwargs)
 
@@ -288,19 +290,27 @@ def test_a_lost_drive_leaves_the_other_to_finish_its_quick_stop(tmp_path, monkey
     try:
         b.reset(seed=0)
         tool = b.rig_emulator.emulator.drive(b.node_ids[0])
-        real_disable = b.master.disable
+        real_disable, real_step = b.master.disable, b.master.step
+        stop_steps = {"n": 0}
 
         def watched_disable():
             speeds.append(abs(tool._last_feedback.velocity_rpm))
             return real_disable()
 
+        def step_dropping_one_tool_frame(*args, **kwargs):  # in the stop: the tool's frame lost once, on its ramp
+            if b._stop is None and cut["on"] and sys._getframe(1).f_code.co_name == "_safety_stop":
+                stop_steps["n"] += 1
+                cut["tool_drop"] = stop_steps["n"] == 2
+            return real_step(*args, **kwargs)
+
         b.master.disable = watched_disable
+        b.master.step = step_dropping_one_tool_frame
         with pytest.raises(RigSafetyStop, match="watchdog"):
             for k in range(400):
                 cut["on"] = k >= 150
                 b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, 0.01, 0.0))
                 b.read()
-        assert speeds and speeds[0] < 1.0  # at rest when the power stages went off
+        assert stop_steps["n"] > 2 and speeds and speeds[0] < 1.0  # at rest when the power stages went off
     finally:
         b.close()
 

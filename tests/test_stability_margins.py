@@ -304,3 +304,17 @@ def test_crossovers_far_below_the_loops_poles_are_found():
     slow = pf_model(kf=2e-4)
     cont = delay_margin(slow).critical_delay_s
     assert sampled_margins(slow, 1e-3).critical_delay_s == pytest.approx(cont, rel=1e-3)
+
+
+def test_sampled_margins_keep_a_slow_crossover_of_a_loop_with_the_drift_mode():
+    """P-P with soft gains and no hand (drift mode at z = 1) crosses over at 0.62 rad/s, below ten grid steps: the
+    sampled critical delay must still be found (5.56 s, the continuous one within 0.5 %), not called infinite."""
+    from controllers.stability import LinearEnvironment
+    from controllers.teleop import PositionPositionParams
+
+    model = linear_model(PositionPositionParams(kp_N_per_m=0.1, kd_Ns_per_m=0.001),
+                         MasterDeviceParams(mass_kg=0.5, damping_Ns_per_m=0.05), HandImpedance.absent(),
+                         LinearEnvironment(KE), None)
+    cont = delay_margin_nyquist(model).critical_delay_s
+    sampled = sampled_margins(model, 1e-3).critical_delay_s
+    assert 5.0 < cont < 6.0 and sampled == pytest.approx(cont, rel=5e-3)

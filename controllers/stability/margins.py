@@ -604,7 +604,8 @@ def sampled_margins(
     mag = np.abs(h(w)) - 1.0
     idx = np.flatnonzero(np.sign(mag[1:]) != np.sign(mag[:-1]))
     if drift:
-        idx = idx[w[idx] > 10.0 * w[0]]
+        # the drift's |L_d| -> 1 at w -> 0 can flip the sign of |L_d| - 1 by rounding there: those are no crossovers
+        idx = idx[np.maximum(np.abs(mag[idx]), np.abs(mag[idx + 1])) > 1e-9]
     best_n, best_w = float("inf"), float("nan")
     for i in idx:
         x = brentq(lambda v: abs(h(np.array([v]))[0]) - 1.0, w[i], w[i + 1], xtol=1e-13)

@@ -548,6 +548,7 @@ class CanBackend(Backend):
 
     def _home(self) -> None:
         """Real rig: move both axes home with the profile before t = 0."""
+        self._run_active = False  # the homing belongs to no run
         r = self.decoder.get(self.decoder.last_complete)
         assert r is not None
         counts = np.array([r.position_inc(k) - self.assembler.home[k] for k in range(2)])
@@ -743,7 +744,8 @@ class CanBackend(Backend):
         """Quick stop every drive, record when all of them left OPERATION ENABLED, flush the recordings, raise
         RigSafetyStop. A drive that no longer answers (lost) does not cut the others' ramps short: the SYNCs go on
         until every drive that still answers stands still, and only then are the drives disabled over SDO."""
-        detected = self._t
+        # in a run, the time of the cycle being read; while homing (no run), the bus cycle's on the clock `stopped` uses
+        detected = self._t if self._run_active else self._cycle_t_s(self.decoder.cycle)
         stopped = math.nan
         logger.warning("safety stop at t=%.4f s: %s", detected, cause)
         lost = False
@@ -772,9 +774,9 @@ class CanBackend(Backend):
                 if math.isnan(stopped) and all(states[k] is not DriveState.OPERATION_ENABLED for k in live) and live:
                     stopped = self._cycle_t_s(cycle)
                     # the first cycle after detection at which every answering drive was out of operation enabled
-                if not math.isnan(stopped) and all(states[k] is not DriveState.QUICK_STOP_ACTIVE or words[k] & (1 << 10)
-                                                   for k in live):
-                    break
+                if live and not math.isnan(stopped) and all(
+                        states[k] is not DriveState.QUICK_STOP_ACTIVE or words[k] & (1 << 10) for k in live):
+                    break  # (a cycle in which no drive answered proves nothing: go on)
         except Exception as exc:  # noqa: BLE001 - the bus (or anything else) failed: disable by SDO / NMT instead
             logger.warning("quick stop over PDO failed (%r); disabling the drives", exc)
             lost = True
@@ -784,7 +786,8 @@ class CanBackend(Backend):
             d = self.rig.drive
             settle_s = max(0.05, 4.0 * d.profile_velocity_rad_s / d.quick_stop_deceleration_rad_s2)
             short = min(self.config.can.cycle_timeout_s, 5.0 * self.control_period_s)
-            for _ in range(int(round(settle_s / self.control_period_s)) if silent == 0 else 0):
+            bus_gone = silent >= self.config.can.max_missed_cycles
+            for _ in range(0 if bus_gone else int(round(settle_s / self.control_period_s))):
                 try:
                     self.master.step(timeout_s=short)
                 except LockStepTimeout:
