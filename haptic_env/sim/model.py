@@ -89,8 +89,9 @@ def build_spec(rig: RigParams) -> mujoco.MjSpec:
     cx, cy = rig.camera.roi_center_m
     cam.pos = [cx, cy, rig.camera.height_m]
     cam.fovy = rig.camera.roi_fovy_deg
-    # the offscreen buffer is only as large as the camera's frame: llvmpipe renders a 128 px frame 15-35 % faster
-    # from a 128 px buffer than from a 256 px one (the same pixels); a larger frame grows it (`ensure_offscreen`)
+    # the offscreen buffer is the camera's frame; a larger frame grows it (`ensure_offscreen`: a Renderer larger
+    # than the buffer is refused). Its size does not change the pixels, nor the time of a frame (128 and 256 px
+    # buffers measured alike in alternating runs; an earlier 15-35 % was the first renderer's warm-up)
     spec.visual.global_.offwidth = rig.camera.resolution_px
     spec.visual.global_.offheight = rig.camera.resolution_px
     return spec
