@@ -67,14 +67,6 @@ class TrapezoidalProfile:
         self._d_acc, self._d_cruise = d_acc, self.v_peak * self.t_cruise
         self.duration = self.t_acc + self.t_cruise + self.t_dec
 
-    @staticmethod
-    def _rest_to_rest(distance: float, s: float, v_max: float, a_acc: float, a_dec: float) -> list[tuple[float, float]]:
-        v_peak = min(v_max, math.sqrt(2.0 * distance * a_acc * a_dec / (a_acc + a_dec))) if distance > 0 else 0.0
-        if v_peak == 0.0:
-            return []
-        cruise = max(0.0, (distance - 0.5 * v_peak**2 / a_acc - 0.5 * v_peak**2 / a_dec) / v_peak)
-        return [(v_peak / a_acc, s * a_acc), (cruise, 0.0), (v_peak / a_dec, -s * a_dec)]
-
     def _plan_from_moving(self, v_max: float, a_acc: float, a_dec: float) -> None:
         u = self.start_velocity
         gap = self.target - self.start
@@ -82,9 +74,10 @@ class TrapezoidalProfile:
         stop = u * u / (2.0 * a_dec)  # braking distance at a_dec
         if u * s <= 0.0 or stop > abs(gap):
             # moving away, or too fast to stop before the target: brake to rest, then a rest-to-rest move
-            brake = [(abs(u) / a_dec, -math.copysign(a_dec, u))]
-            rest = self.start + math.copysign(stop, u) - self.target
-            segs = brake + self._rest_to_rest(abs(rest), -1.0 if rest > 0 else 1.0, v_max, a_acc, a_dec)
+            rest = TrapezoidalProfile(self.start + math.copysign(stop, u), self.target, v_max, a_acc, a_dec)
+            s2 = rest.direction
+            segs = [(abs(u) / a_dec, -math.copysign(a_dec, u)),
+                    (rest.t_acc, s2 * a_acc), (rest.t_cruise, 0.0), (rest.t_dec, -s2 * a_dec)]
         else:
             u, dist = abs(u), abs(gap)
             if u > v_max:  # slow to v_max, cruise, brake

@@ -587,7 +587,6 @@ class TissueStiffnessEstimator:
         self.unloading_speed_m_s = nonnegative_float("unloading_speed_m_s", unloading_speed_m_s)
         self._pending: list[tuple[float, float, float]] = []
         self._before_onset: HuntCrossleyRLS | None = None  # reset_on_new_contact: the estimate before the onset
-        self._spurious_seen = 0  # the detector's spurious count before the current sample
         self.contact: ContactState = ContactState(False, False, False, None, False, 0.0)
 
     def reset(self) -> None:
@@ -601,7 +600,7 @@ class TissueStiffnessEstimator:
     def update(self, force_N: float, position_m: float, velocity_m_s: float) -> ContactState:
         """One sample: force (N), tool position (m), tool velocity (m/s, = indentation rate)."""
         v = finite_float("velocity_m_s", velocity_m_s)
-        self._spurious_seen = self.detector.n_spurious
+        spurious_before = self.detector.n_spurious
         state = self.detector.update(force_N, position_m)
         f = float(force_N)
         x = float(position_m)
@@ -613,7 +612,7 @@ class TissueStiffnessEstimator:
                 self.rls.reset()
         if not state.in_contact and not state.released:
             self._pending.clear()  # e.g. a spurious trigger: its samples are dropped
-            if self._before_onset is not None and self.detector.n_spurious > self._spurious_seen:
+            if self._before_onset is not None and self.detector.n_spurious > spurious_before:
                 self.rls = self._before_onset  # that trigger was no contact: the last contact's estimate holds
             self._before_onset = None
         else:

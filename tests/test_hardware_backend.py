@@ -290,21 +290,26 @@ def test_a_lost_drive_leaves_the_other_to_finish_its_quick_stop(tmp_path, monkey
     try:
         b.reset(seed=0)
         tool = b.rig_emulator.emulator.drive(b.node_ids[0])
-        real_disable, real_step = b.master.disable, b.master.step
-        stop_steps = {"n": 0}
+        real_disable, real_step, real_stop = b.master.disable, b.master.step, b._safety_stop
+        stop_steps = {"n": 0, "in_stop": False}
 
         def watched_disable():
             speeds.append(abs(tool._last_feedback.velocity_rpm))
             return real_disable()
 
+        def stopping(cause):
+            stop_steps["in_stop"] = True
+            return real_stop(cause)
+
         def step_dropping_one_tool_frame(*args, **kwargs):  # in the stop: the tool's frame lost once, on its ramp
-            if b._stop is None and cut["on"] and sys._getframe(1).f_code.co_name == "_safety_stop":
+            if b._stop is None and stop_steps["in_stop"]:
                 stop_steps["n"] += 1
                 cut["tool_drop"] = stop_steps["n"] == 2
             return real_step(*args, **kwargs)
 
         b.master.disable = watched_disable
         b.master.step = step_dropping_one_tool_frame
+        b._safety_stop = stopping
         with pytest.raises(RigSafetyStop, match="watchdog"):
             for k in range(400):
                 cut["on"] = k >= 150

@@ -419,15 +419,20 @@ def delay_margin_pade(loop: LoopLike, order: int, rel_tol: float = 1e-9) -> Dela
     return DelayMargin(float(t), exact.crossover_rad_s, exact.phase_margin_deg, "pade", order, float(err))
 
 
+def _static_value(lp: _Loop, point: complex) -> complex | None:
+    """L at the static point (s = 0, or z = 1 sampled); None where L has a pole there (an integrator)."""
+    scale = max(1.0, float(np.max(np.abs(lp.poles)))) if lp.poles.size else 1.0
+    if lp.poles.size and np.min(np.abs(lp.poles - point)) <= 1e-12 * scale:
+        return None
+    with np.errstate(all="ignore"):
+        return complex(lp(np.array([point], dtype=complex))[0])
+
+
 def _is_drift_mode(lp: _Loop, point: complex) -> bool:
     """L = -1 at the static point (s = 0, or z = 1 sampled) without a pole there: a closed-loop root there at the
     nominal gain for every delay (the drift mode; marginal, see `nyquist_stability`)."""
-    scale = max(1.0, float(np.max(np.abs(lp.poles)))) if lp.poles.size else 1.0
-    if lp.poles.size and np.min(np.abs(lp.poles - point)) <= 1e-12 * scale:
-        return False
-    with np.errstate(all="ignore"):
-        v = complex(lp(np.array([point], dtype=complex))[0])
-    return abs(v + 1.0) < 1e-9
+    v = _static_value(lp, point)
+    return v is not None and abs(v + 1.0) < 1e-9
 
 
 def _static_critical_gain(lp: _Loop, point: complex) -> float:
@@ -435,12 +440,8 @@ def _static_critical_gain(lp: _Loop, point: complex) -> float:
     closed-loop root crossing there whatever the delay, which no phase crossover at w > 0 shows. -1 / L when
     L is finite, real and negative there; inf otherwise (no static crossing, or an integrator). L = -1 is
     the drift mode at the nominal gain (marginal, see `nyquist_stability`), not a crossing."""
-    scale = max(1.0, float(np.max(np.abs(lp.poles)))) if lp.poles.size else 1.0
-    if lp.poles.size and np.min(np.abs(lp.poles - point)) <= 1e-12 * scale:
-        return float("inf")
-    with np.errstate(all="ignore"):
-        v = complex(lp(np.array([point], dtype=complex))[0])
-    if not (math.isfinite(v.real) and math.isfinite(v.imag)) or abs(v.imag) > 1e-9 * max(1.0, abs(v)):
+    v = _static_value(lp, point)
+    if v is None or not (math.isfinite(v.real) and math.isfinite(v.imag)) or abs(v.imag) > 1e-9 * max(1.0, abs(v)):
         return float("inf")
     if v.real >= 0 or abs(v.real + 1.0) < 1e-9:
         return float("inf")

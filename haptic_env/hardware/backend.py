@@ -750,11 +750,11 @@ class CanBackend(Backend):
         logger.warning("safety stop at t=%.4f s: %s", detected, cause)
         lost = False
         silent = 0
+        # once a drive is known to be missing, a cycle waits only a few periods for the others' frames
+        short = min(self.config.can.cycle_timeout_s, 5.0 * self.control_period_s)
         try:
             for d in self.master.drives:
                 d.set_controlword(0x0002)
-            # once a drive is known to be missing, a cycle waits only a few periods for the others' frames
-            short = min(self.config.can.cycle_timeout_s, 5.0 * self.control_period_s)
             for _ in range(int(1.0 / self.control_period_s)):
                 try:
                     self.master.step(timeout_s=short if lost else self.config.can.cycle_timeout_s)
@@ -771,7 +771,7 @@ class CanBackend(Backend):
                         break  # no drive answers at all (the bus is gone): disable over SDO / NMT below
                 states = [decode_statusword(sw) for sw in words]
                 live = [k for k, ok in enumerate(answered) if ok]
-                if math.isnan(stopped) and all(states[k] is not DriveState.OPERATION_ENABLED for k in live) and live:
+                if live and math.isnan(stopped) and all(states[k] is not DriveState.OPERATION_ENABLED for k in live):
                     stopped = self._cycle_t_s(cycle)
                     # the first cycle after detection at which every answering drive was out of operation enabled
                 if live and not math.isnan(stopped) and all(
@@ -785,7 +785,6 @@ class CanBackend(Backend):
             # rest before the power stages go off (the quick-stop bit comes when the ramp's reference stops)
             d = self.rig.drive
             settle_s = max(0.05, 4.0 * d.profile_velocity_rad_s / d.quick_stop_deceleration_rad_s2)
-            short = min(self.config.can.cycle_timeout_s, 5.0 * self.control_period_s)
             bus_gone = silent >= self.config.can.max_missed_cycles
             for _ in range(0 if bus_gone else int(round(settle_s / self.control_period_s))):
                 try:
@@ -927,10 +926,8 @@ class ReplayBackend(Backend):
         import json
 
         self.meta = json.loads(meta_path.read_text())
-        section = self.meta.get("rig_section")
         # the live backend's rig: the caller's (or the default) with the config's [rig] section on top
-        self.rig = RigSection(section["phantom"], section["overrides"]).apply(rig) if section else \
-            (rig if rig is not None else RigParams())
+        self.rig = RigSection(**self.meta.get("rig_section", {})).apply(rig)
         self.control_period_s = float(self.meta["sync_period_s"])
         self.node_ids = tuple(self.meta["node_ids"])
         self.check_commands = check_commands

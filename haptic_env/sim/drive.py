@@ -186,9 +186,9 @@ class AxisDrive:
             if frac < 0.0:
                 frac = 0.0
             elif frac > 1.0:
-                frac = 1.0
-                if (t - self.csp_t0) / self.csp_period > CSP_END:
+                if frac > CSP_END:
                     vel_ref = 0.0  # the set-point's period is over and no new one came: hold it
+                frac = 1.0
             pos_ref, acc_ref = self.csp_from + frac * span, 0.0
         else:
             # velocity loop only; the software limit stops the move, as the drive's 0x607D does

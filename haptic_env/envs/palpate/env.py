@@ -83,7 +83,8 @@ class PalpateEnv(RigEnv):
         options = dict(options or {})
         self._ensure_built()
         built = self._backend
-        if getattr(built, "emulated", True) is False and built not in self._backends.values():
+        unused = all(built is not b for b in self._backends.values())  # the base's default one, no place's
+        if getattr(built, "emulated", True) is False and unused:
             # the real rig: one bus, one mounted phantom, whose inclusion only the user knows
             if "inclusion_mm" not in options:
                 raise ValueError("Palpate-v0 on the real rig: pass reset(options={'inclusion_mm': mm or None}), "
@@ -97,7 +98,7 @@ class PalpateEnv(RigEnv):
             offset = int(self.np_random.integers(-self.max_offset_mm, self.max_offset_mm + 1)) if present else None
         self.inclusion_mm = offset
         self._backend = self._backend_for(offset)
-        if built is not None and all(built is not b for b in self._backends.values()):
+        if built is not None and unused:
             built.close()  # the base's default backend, never used here (a CAN one would hold the bus)
         return super().reset(seed=seed, options=options)
 
