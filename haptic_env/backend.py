@@ -113,10 +113,14 @@ class Backend(abc.ABC):
         """Send set-points to both drives. Refuses targets outside the software travel limits."""
 
     @abc.abstractmethod
-    def read(self, with_image: bool = False, with_truth: bool = True) -> Sample:
+    def read(self, with_image: bool = False, with_truth: bool = True, with_force_sensors: bool = True) -> Sample:
         """Advance one control period and return what the rig measured at its end.
 
         with_truth=False lets a simulation skip computing the ground truth (faster loops); hardware has none.
+        with_force_sensors=False lets a simulation skip the F/T sensor's and the current read-out's models for a
+        caller that reads neither (a loop fed the true force): their clocks, bias drift and noise draws still
+        advance, so later reads continue exactly as if every period had been read, but this Sample's ``wrench``
+        and ``motor_current_mA`` are NaN and ``wrench_fresh`` is False. Hardware measures them regardless.
         """
 
     def contact_force_truth_N(self) -> float | None:

@@ -25,8 +25,10 @@ model, F/T processor and Kalman fusion itself, exactly as ``RigEstimator.update`
 force is the same number (``full_estimator=True`` runs ``RigEstimator.update`` instead). A loop that feeds back
 the ground truth needs no estimate: ``estimate_forces=False`` skips the current model, the F/T processing and
 the fusion (about a fifth of a period) and reports only the true force, which it reads alone
-(``Backend.contact_force_truth_N``) instead of the whole ground truth (12-20 % of a period); the velocity still
-comes from the estimator's differentiator, so the loop runs the same trajectory.
+(``Backend.contact_force_truth_N``) instead of the whole ground truth (12-20 % of a period), and it lets the
+simulation skip the F/T sensor's and the current read-out's models (``read(with_force_sensors=False)``, about a
+tenth of a period; their noise streams still advance); the velocity still comes from the estimator's
+differentiator, so the loop runs the same trajectory.
 
 The linear model of the rig's slave for ``controllers.stability`` is built from the same ``RigParams`` and
 the simulation's own parts: :func:`rig_sampled_slave` is the sampled model the 1 kHz loop sees (the tool
@@ -78,7 +80,8 @@ class RigSlave:
         seed: seed of the backend's noise at each ``reset`` (incremented per reset), or None.
         full_estimator: run the full ``RigEstimator.update`` (with its stiffness fit) every step.
         estimate_forces: False to report only the ground-truth force (fused, F/T and current-based forces None),
-            read by ``Backend.contact_force_truth_N`` (``last_sample.truth`` is then None); needs ``with_truth``.
+            read by ``Backend.contact_force_truth_N`` (``last_sample.truth`` is then None, and a simulation's
+            ``last_sample.wrench`` and ``motor_current_mA`` NaN: they are not modelled); needs ``with_truth``.
         approach_speed_m_s: speed of the move to the start position in ``reset`` (m/s).
     """
 
@@ -207,7 +210,8 @@ class RigSlave:
     def _read(self) -> SlaveReading:
         truth_only = not self.estimate_forces
         # the truth-only path reads the one ground-truth number it reports, not the whole GroundTruth
-        sample = self.backend.read(with_truth=self.with_truth and not truth_only)
+        # and lets a simulation skip the force sensors' models, which it does not read either
+        sample = self.backend.read(with_truth=self.with_truth and not truth_only, with_force_sensors=not truth_only)
         self.last_sample = sample
         r = self.reading
         est = self.estimator

@@ -130,8 +130,8 @@ def test_reset_gives_up_on_a_silent_ft_sensor():
     from haptic_env.sim.backend import SimBackend
 
     class SilentFT(SimBackend):
-        def read(self, with_image=False, with_truth=True):
-            return dataclasses.replace(super().read(with_image, with_truth), wrench_fresh=False)
+        def read(self, with_image=False, with_truth=True, with_force_sensors=True):
+            return dataclasses.replace(super().read(with_image, with_truth, with_force_sensors), wrench_fresh=False)
 
     backend = SilentFT(RIG)
     rig_slave = RigSlave(backend, estimator_calibration(RIG), seed=1)

@@ -292,6 +292,38 @@ def test_read_keeps_time_and_truth_consistent_with_mujoco():
         100 * np.sum(d.qpos[rm.column_qpos]) * rig.phantom.column_pitch_m / b._reference_loss_m2, rel=1e-12)
 
 
+def test_reads_without_force_sensors_leave_their_streams_as_full_reads_do():
+    """read(with_force_sensors=False) skips the F/T and current models but advances their noise, bias drift and
+    clock: a run that skips them for a while and then reads them reports, from then on, exactly the readings of a
+    run that read them every period (second method: the same run read in full); the skipped readings are NaN,
+    never an older value, and the motion is the same."""
+    rig = RigParams()
+    full, skip = SimBackend(rig), SimBackend(rig)
+    full.reset(seed=4)
+    skip.reset(seed=4)
+    seen_fresh = False
+    for k in range(1400):  # 7.5 mm into the phantom; the current read-out draws its second noise block while skipped
+        sp = AxisSetpoints(DriveMode.CYCLIC_POSITION, min(0.02, k * 2e-5), 0.0)
+        full.command(sp)
+        skip.command(sp)
+        a = full.read()
+        b = skip.read(with_force_sensors=k >= 1100)
+        np.testing.assert_array_equal(b.encoder_counts, a.encoder_counts)
+        assert b.t_s == a.t_s and b.truth.contact_force_N == a.truth.contact_force_N
+        if k < 1100:
+            assert np.isnan(b.motor_current_mA).all() and np.isnan(b.wrench).all() and not b.wrench_fresh
+            continue
+        np.testing.assert_array_equal(b.motor_current_mA, a.motor_current_mA)
+        assert b.wrench_fresh == a.wrench_fresh and b.wrench_t_s == a.wrench_t_s
+        seen_fresh = seen_fresh or a.wrench_fresh
+        if seen_fresh:
+            np.testing.assert_array_equal(b.wrench, a.wrench)
+        else:  # the last F/T sample was skipped: no reading, not the one before it
+            assert np.isnan(b.wrench).all()
+    assert a.truth.contact_force_N > 0.5 and skip.ft.n_samples == full.ft.n_samples > 1024  # F/T: a second block
+    np.testing.assert_array_equal(skip.ft.bias, full.ft.bias)
+
+
 def _stream_to(b, x_end, n=250):
     x = 0.0
     for _ in range(n):

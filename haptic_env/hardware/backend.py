@@ -606,7 +606,8 @@ class CanBackend(Backend):
             raise RuntimeError("no camera frame has arrived yet (camera off, or read() not called since reset)")
         return self.latest_frame.image
 
-    def read(self, with_image: bool = False, with_truth: bool = True) -> Sample:
+    def read(self, with_image: bool = False, with_truth: bool = True, with_force_sensors: bool = True) -> Sample:
+        # with_force_sensors: the drives and the F/T sensor report their readings in every cycle regardless
         if not self._started or self._closed:
             raise RuntimeError("CanBackend.read called before reset() or after close()")
         if self._stop is not None:
@@ -965,7 +966,8 @@ class ReplayBackend(Backend):
     def command(self, setpoints: AxisSetpoints) -> None:
         self.motion.command(setpoints, self._t)
 
-    def read(self, with_image: bool = False, with_truth: bool = True) -> Sample:
+    def read(self, with_image: bool = False, with_truth: bool = True, with_force_sensors: bool = True) -> Sample:
+        # with_force_sensors: the recorded readings are replayed regardless
         stop = self._stop_record
         if stop is not None and self._cycle >= stop["after_cycle"]:
             raise RigSafetyStop(stop["cause"], stop["detected_t_s"], stop["stopped_t_s"])  # where the live run stopped

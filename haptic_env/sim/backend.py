@@ -19,7 +19,7 @@ from haptic_env.params import RigParams
 from haptic_env.sim.deformation import area_loss_m2, deformation_from_loss_pct, reference_area_loss_m2
 from haptic_env.sim.drive import rig_drives
 from haptic_env.sim.model import RigModel, ensure_offscreen
-from haptic_env.sim.sensors import CurrentReadout, FTSensorModel
+from haptic_env.sim.sensors import UNREAD_CURRENT_MA, UNREAD_WRENCH, CurrentReadout, FTSensorModel
 
 _MODEL_CACHE: dict[RigParams, RigModel] = {}
 
@@ -158,7 +158,7 @@ class SimBackend(Backend):
             drive.clear_fault()
 
     # ------------------------------------------------------------------ stepping
-    def read(self, with_image: bool = False, with_truth: bool = True) -> Sample:
+    def read(self, with_image: bool = False, with_truth: bool = True, with_force_sensors: bool = True) -> Sample:
         rm, d = self._rm, self._data
         if rm is None or d is None:
             raise RuntimeError("SimBackend.read called before reset()")
@@ -192,12 +192,16 @@ class SimBackend(Backend):
             current_sum0 += tool_loop.mean_current
             current_sum1 += tissue_loop.mean_current
             if ft.due(t):
-                ft.sample(self._true_wrench(d))
-                fresh = True
+                if with_force_sensors:
+                    ft.sample(self._true_wrench(d))
+                    fresh = True
+                else:
+                    ft.skip_sample()
         self._wrench_fresh = fresh
         self._t_s = t = d.time
         n = self.substeps
-        self._last_sample = self._make_sample(current_sum0 / n, current_sum1 / n, with_image, with_truth, t)
+        self._last_sample = self._make_sample(current_sum0 / n, current_sum1 / n, with_image, with_truth, t,
+                                              with_force_sensors)
         return self._last_sample
 
     def _true_wrench(self, d: mujoco.MjData) -> np.ndarray:
@@ -243,7 +247,7 @@ class SimBackend(Backend):
         return self._qpos[sl] if sl is not None else self._qpos[rm.column_qpos]
 
     def _make_sample(self, mean_current0_A: float, mean_current1_A: float, with_image: bool,
-                     with_truth: bool = True, t_s: float | None = None) -> Sample:
+                     with_truth: bool = True, t_s: float | None = None, with_force_sensors: bool = True) -> Sample:
         d = self._data
         rm = self._rm
         assert d is not None and rm is not None
@@ -258,10 +262,15 @@ class SimBackend(Backend):
         ft = self.ft
         status = {"fault": [f0, f1], "following_error_m": [e0, e1], "position_ref_m": [r0, r1],
                   "target_reached": [t0, t1], "ft_status": ft.last_status}
+        if with_force_sensors:
+            current = self.current_readout.measure(mean_current0_A, mean_current1_A)
+            wrench = ft.last.copy()
+        else:
+            self.current_readout.skip()
+            current, wrench = UNREAD_CURRENT_MA, UNREAD_WRENCH
         return Sample(
             t_s=float(d.time) if t_s is None else t_s, encoder_counts=np.array(counts, dtype=np.int64),
-            motor_current_mA=self.current_readout.measure(mean_current0_A, mean_current1_A),
-            wrench=ft.last.copy(), wrench_t_s=float(ft.last_t_s), wrench_fresh=self._wrench_fresh,
+            motor_current_mA=current, wrench=wrench, wrench_t_s=float(ft.last_t_s), wrench_fresh=self._wrench_fresh,
             image=self.render() if with_image else None, truth=self.ground_truth() if with_truth else None,
             status=status,
         )

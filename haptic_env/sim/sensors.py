@@ -15,6 +15,12 @@ from haptic_env.params import AxisKinematics, DriveParams, FTSensorParams
 
 FT_STATUS_OVERRANGE = 1 << 1  # Bota status bit 1
 
+#: what the sensor models report for a reading that was skipped (read-only; NaN, so any use of it shows)
+UNREAD_WRENCH = np.full(6, np.nan)
+UNREAD_WRENCH.flags.writeable = False
+UNREAD_CURRENT_MA = np.full(2, np.nan)
+UNREAD_CURRENT_MA.flags.writeable = False
+
 
 def encoder_counts(position_m: float, axis: AxisKinematics) -> int:
     """Quadrature increments at the motor shaft for a carriage position (m), floor-quantised."""
@@ -37,15 +43,24 @@ class CurrentReadout:
         self._block: list[list[float]] = []
         self._k = 0
 
-    def measure(self, mean_current0_A: float, mean_current1_A: float) -> np.ndarray:
-        """The two axes' reported currents (mA, float[2]) for their mean currents over the period (A)."""
+    def _next_noise(self) -> list[float]:
+        """The next period's noise row (mA, [axis 0, axis 1]); draws a new block when the last one is used up."""
         k = self._k
         if k >= len(self._block):
             # plain floats: the same numbers as the array rows, without numpy scalars in the per-step path
             self._block = self.rng.normal(0.0, self.noise_mA, size=(NOISE_BLOCK, 2)).tolist()
             k = 0
-        n0, n1 = self._block[k]
         self._k = k + 1
+        return self._block[k]
+
+    def skip(self) -> None:
+        """A period nobody reads: its noise is drawn all the same, so the next `measure` gets the noise it would
+        have had (and the backend's random stream stays where every-period reading would leave it)."""
+        self._next_noise()
+
+    def measure(self, mean_current0_A: float, mean_current1_A: float) -> np.ndarray:
+        """The two axes' reported currents (mA, float[2]) for their mean currents over the period (A)."""
+        n0, n1 = self._next_noise()
         res = self.resolution_mA
         q0 = (mean_current0_A * 1e3 + n0) / res
         q1 = (mean_current1_A * 1e3 + n1) / res
@@ -103,18 +118,40 @@ class FTSensorModel:
         """True when the sensor takes a sample at or before time t_s."""
         return t_s >= self.next_sample_s
 
-    def sample(self, wrench_true: np.ndarray) -> np.ndarray:
-        """Take the due sample of the true wrench [Fx Fy Fz Mx My Mz]; returns the reading."""
+    def _next_rows(self) -> tuple[list[float], list[float]]:
+        """The due sample's bias step and white noise (rows of 6: N, N m); draws new blocks when used up."""
         k = self._k
         if k >= len(self._noise):
             self._noise = (self.noise_std * self.rng.normal(size=(NOISE_BLOCK, 6))).tolist()
             self._drift = (self.drift_per_sample * self.rng.normal(size=(NOISE_BLOCK, 6))).tolist()
             k = 0
         self._k = k + 1
+        return self._drift[k], self._noise[k]
+
+    def _advance_clock(self) -> None:
+        self.last_t_s = self.next_sample_s
+        self.next_sample_s += self.period_s
+        self.n_samples += 1
+
+    def skip_sample(self) -> None:
+        """Let the due sample pass unread: the bias drifts and the noise is drawn as in `sample`, so later samples
+        are exactly those of a sensor read every time. `last` becomes NaN (the reading at `last_t_s` was never
+        computed: no older reading stands in for it)."""
+        drift, _ = self._next_rows()
+        bias = self._bias
+        for i in range(6):
+            bias[i] = bias[i] + drift[i]
+        self.last = UNREAD_WRENCH
+        self.last_status = 0
+        self._advance_clock()
+
+    def sample(self, wrench_true: np.ndarray) -> np.ndarray:
+        """Take the due sample of the true wrench [Fx Fy Fz Mx My Mz]; returns the reading."""
+        drift, noise = self._next_rows()
         # saturate(C w + b + n) on plain floats: six channels cost less in Python than numpy's per-call overhead,
         # and the sample runs at 800 Hz inside the physics loop
         w0, w1, w2, w3, w4, w5 = wrench_true.tolist()
-        bias, drift, noise = self._bias, self._drift[k], self._noise[k]
+        bias = self._bias
         out = [0.0] * 6
         over = False
         for i, (c, r) in enumerate(zip(self._rows, self._range_list, strict=True)):
@@ -129,7 +166,5 @@ class FTSensorModel:
         raw = np.array(out)
         self.last = raw
         self.last_status = FT_STATUS_OVERRANGE if over else 0
-        self.last_t_s = self.next_sample_s
-        self.next_sample_s += self.period_s
-        self.n_samples += 1
+        self._advance_clock()
         return raw
