@@ -429,3 +429,32 @@ def test_frames_do_not_depend_on_the_offscreen_buffer_and_larger_frames_grow_it(
     np.testing.assert_array_equal(again.render(), frame)
     big.close()
     again.close()
+
+
+def test_frames_drawn_with_one_quad_per_box_face_match_the_finer_default():
+    """rig.xml draws a box face as one quad (speed); MuJoCo's default is 4 x 4 quads. Over a probe into the
+    phantom the two frames differ little (second method: the default tessellation): in the nominal view every
+    pixel is within 2 grey levels (per-vertex lighting), so the camera's frames stay those the vision model's
+    data were rendered from."""
+    rig = RigParams()
+    b = SimBackend(rig)
+    b.reset(seed=0)
+    assert b.model.vis.quality.numquads == 1
+    n = rig.camera.resolution_px
+    b.render()
+    b.model.vis.quality.numquads = 4  # read when a rendering context is made
+    fine = mujoco.Renderer(b.model, height=n, width=n)
+    b.model.vis.quality.numquads = 1
+    try:
+        for depth in (0.0, 0.015, 0.025):
+            for _ in range(800):
+                b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, depth, 0.0))
+                s = b.read()
+            assert s.truth.axis_position_m[0] == pytest.approx(depth, abs=2e-4)
+            fine.update_scene(b.data, camera="top")
+            diff = np.abs(b.render().astype(int) - fine.render().astype(int))
+            assert diff.any()  # the two really are drawn differently
+            assert diff.max() <= 2 and diff.mean() < 0.5, depth
+    finally:
+        fine.close()
+        b.close()
