@@ -458,3 +458,25 @@ def test_frames_drawn_with_one_quad_per_box_face_match_the_finer_default():
     finally:
         fine.close()
         b.close()
+
+
+def test_sample_build_is_the_dataclass_sample():
+    """`Sample.build` (the backends' per-period constructor) gives what the frozen dataclass's own constructor
+    gives, field by field, and stays frozen; a field added to Sample and not to `build` fails here."""
+    import dataclasses
+
+    from haptic_env.backend import Sample
+
+    b = SimBackend(RigParams())
+    s = b.reset(seed=3)
+    b.command(AxisSetpoints(DriveMode.CYCLIC_POSITION, 0.001, 0.0))
+    s = b.read(with_image=True)
+    values = {f.name: getattr(s, f.name) for f in dataclasses.fields(Sample)}
+    ref = Sample(**values)
+    assert vars(s).keys() == vars(ref).keys() == values.keys()
+    for name in values:
+        assert getattr(s, name) is getattr(ref, name)
+    assert s == dataclasses.replace(s) and repr(s) == repr(ref)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.t_s = 0.0
+    b.close()
