@@ -1,5 +1,7 @@
 """The simulated rig: models compile and step without MuJoCo warnings; seeding; limits; physics checks."""
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -480,3 +482,47 @@ def test_sample_build_is_the_dataclass_sample():
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.t_s = 0.0
     b.close()
+
+
+def test_explicit_knife_column_pairs_simulate_as_the_broad_phase_does():
+    """The model's knife-column contacts are explicit pairs (no broad phase); built with MuJoCo's broad phase
+    and geom mixing instead (second method), the same pressing, sweeping run gives the same contacts, with the
+    same parameters, and the same trajectory and sensor readings to the bit."""
+    from haptic_env.sim.model import build_spec
+
+    rig = RigParams()
+    pairs, dynamic = build_spec(rig).compile(), build_spec(rig, contact_pairs=False).compile()
+    assert pairs.npair == rig.phantom.n_columns and dynamic.npair == 0
+    assert not pairs.geom_contype.any() and not pairs.geom_conaffinity.any()
+    runs = [(m, mujoco.MjData(m)) for m in (pairs, dynamic)]
+    tool, tissue = pairs.joint("tool"), pairs.joint("tissue")
+    r = rig.tool_axis.pinion_radius_m / rig.tool_axis.gear_ratio
+    in_contact = 0
+    for k in range(6000):  # a PD on each carriage: the knife 3.5 mm into the phantom, the phantom sweeping +-1.5 mm
+        x_ref = min(0.016, k * 1e-5)
+        y_ref = 0.0015 * math.sin(k * 1e-3)
+        for m, d in runs:
+            x, y = d.qpos[tool.qposadr[0]], d.qpos[tissue.qposadr[0]]
+            d.ctrl[0] = r * (2000 * (x_ref - x) - 20 * d.qvel[tool.dofadr[0]])
+            d.ctrl[1] = r * (2000 * (y_ref - y) - 20 * d.qvel[tissue.dofadr[0]])
+            mujoco.mj_step(m, d)
+        (_, a), (_, b) = runs
+        np.testing.assert_array_equal(a.qpos, b.qpos)
+        np.testing.assert_array_equal(a.sensordata, b.sensordata)
+        assert a.ncon == b.ncon
+        for i in range(a.ncon):
+            ca, cb = a.contact[i], b.contact[i]
+            assert (ca.geom1, ca.geom2, ca.dim) == (cb.geom1, cb.geom2, cb.dim)
+            for field in ("friction", "solref", "solimp", "includemargin", "pos", "frame"):
+                np.testing.assert_array_equal(getattr(ca, field), getattr(cb, field))
+        in_contact += a.ncon > 0
+    assert in_contact > 3000
+
+
+def test_knife_column_pairs_refuse_contact_parameters_that_would_need_mixing():
+    from haptic_env.sim.model import _knife_column_pairs, build_spec
+
+    spec = build_spec(RigParams(), contact_pairs=False)
+    spec.geom("column3").solref = [0.01, 1.0]
+    with pytest.raises(ValueError, match="column3 differ in solref"):
+        _knife_column_pairs(spec, RigParams().phantom.n_columns)

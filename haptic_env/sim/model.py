@@ -41,8 +41,31 @@ def _configure_axis(spec: mujoco.MjSpec, joint: str, actuator: str, axis: AxisKi
     a.ctrlrange = [-limit, limit]
 
 
-def build_spec(rig: RigParams) -> mujoco.MjSpec:
-    """The rig as an MjSpec, every physical number set from `rig`."""
+def _knife_column_pairs(spec: mujoco.MjSpec, n_columns: int) -> None:
+    """The knife edge against each column as explicit contact pairs, and no other collisions (there are none on
+    the rig): MuJoCo then skips its broad phase, 3 % of a physics step in contact. Each pair carries what the
+    two geoms give a dynamic contact: condim and friction element-wise the larger of the two, their solref and
+    solimp (which the builder sets alike on both: refused otherwise, rather than guessing MuJoCo's mixing
+    rule), margin and gap the larger. The simulation is the same to the bit (tests: against the model built
+    with ``contact_pairs=False``)."""
+    edge = spec.geom("knife_edge")
+    for i in range(n_columns):
+        col = spec.geom(f"column{i}")
+        for attr in ("solref", "solimp", "priority", "adhesion"):
+            if not np.array_equal(getattr(edge, attr), getattr(col, attr)):
+                raise ValueError(f"knife_edge and column{i} differ in {attr} ({getattr(edge, attr)} against "
+                                 f"{getattr(col, attr)}): their contact pair would need MuJoCo's mixing rule")
+        slide, spin, roll = (max(a, b) for a, b in zip(edge.friction, col.friction, strict=True))
+        spec.add_pair(geomname1="knife_edge", geomname2=f"column{i}", condim=max(edge.condim, col.condim),
+                      friction=[slide, slide, spin, roll, roll], solref=list(col.solref), solimp=list(col.solimp),
+                      margin=max(edge.margin, col.margin), gap=max(edge.gap, col.gap), adhesion=col.adhesion)
+        col.contype = col.conaffinity = 0
+    edge.contype = edge.conaffinity = 0
+
+
+def build_spec(rig: RigParams, contact_pairs: bool = True) -> mujoco.MjSpec:
+    """The rig as an MjSpec, every physical number set from `rig`. contact_pairs=False leaves the knife-column
+    contacts to MuJoCo's broad phase and mixing (the reference the explicit pairs are tested against)."""
     spec = mujoco.MjSpec.from_file(rig_xml_path())
     spec.option.timestep = rig.physics_timestep_s
     ph = rig.phantom
@@ -94,6 +117,8 @@ def build_spec(rig: RigParams) -> mujoco.MjSpec:
     # buffers measured alike in alternating runs; an earlier 15-35 % was the first renderer's warm-up)
     spec.visual.global_.offwidth = rig.camera.resolution_px
     spec.visual.global_.offheight = rig.camera.resolution_px
+    if contact_pairs:
+        _knife_column_pairs(spec, ph.n_columns)
     return spec
 
 
