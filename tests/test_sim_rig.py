@@ -433,22 +433,24 @@ def test_frames_do_not_depend_on_the_offscreen_buffer_and_larger_frames_grow_it(
     again.close()
 
 
-def test_frames_drawn_with_one_quad_per_box_face_match_the_finer_default():
-    """rig.xml draws a box face as one quad (speed); MuJoCo's default is 4 x 4 quads. Over a probe into the
-    phantom the two frames differ little (second method: the default tessellation): in the nominal view every
-    pixel is within 2 grey levels (per-vertex lighting), so the camera's frames stay those the vision model's
-    data were rendered from."""
+def test_frames_drawn_coarser_than_mujocos_default_tessellation_match_it():
+    """rig.xml draws a box face as one quad and a capsule or cylinder with 16 x 8 facets (speed); MuJoCo's
+    defaults are 4 x 4 quads and 28 x 16. Over a probe into the phantom the two frames differ little (second
+    method: the default tessellation): in the nominal view all but a few pixels of the knife edge's outline are
+    within 2 grey levels (per-vertex lighting) and those within 5, so the camera's frames stay those the vision
+    model's data were rendered from."""
     rig = RigParams()
     b = SimBackend(rig)
     b.reset(seed=0)
-    assert b.model.vis.quality.numquads == 1
+    q = b.model.vis.quality
+    assert (q.numquads, q.numslices, q.numstacks) == (1, 16, 8)
     n = rig.camera.resolution_px
     b.render()
-    b.model.vis.quality.numquads = 4  # read when a rendering context is made
+    q.numquads, q.numslices, q.numstacks = 4, 28, 16  # read when a rendering context is made
     fine = mujoco.Renderer(b.model, height=n, width=n)
-    b.model.vis.quality.numquads = 1
+    q.numquads, q.numslices, q.numstacks = 1, 16, 8
     try:
-        for depth in (0.0, 0.015, 0.025):
+        for depth in (0.0, 0.01, 0.02, 0.03):
             for _ in range(800):
                 b.command(AxisSetpoints(DriveMode.PROFILE_POSITION, depth, 0.0))
                 s = b.read()
@@ -456,7 +458,7 @@ def test_frames_drawn_with_one_quad_per_box_face_match_the_finer_default():
             fine.update_scene(b.data, camera="top")
             diff = np.abs(b.render().astype(int) - fine.render().astype(int))
             assert diff.any()  # the two really are drawn differently
-            assert diff.max() <= 2 and diff.mean() < 0.5, depth
+            assert diff.max() <= 5 and (diff.max(axis=2) > 2).sum() <= 8 and diff.mean() < 0.5, depth
     finally:
         fine.close()
         b.close()
