@@ -311,7 +311,11 @@ def delay_margin(loop: LoopLike) -> DelayMargin:
     lp, l0, _ = _loop_and_delay(loop, 0.0)
     if not _is_stable_delay_free(lp):
         return DelayMargin(0.0, float("nan"), float("nan"), "phase-margin")
-    _, pm, _, _, wgc, _ = ct.stability_margins(l0, returnall=True)
+    with np.errstate(over="ignore"):
+        # python-control also searches the stability margin (the nearest approach to -1) by the roots of a
+        # polynomial of twice the loop's order, whose evaluation overflows for the rig's high-order loops; that
+        # output is not used here; the gain crossovers (|L| = 1) and their phase margins come from their own roots
+        _, pm, _, _, wgc, _ = ct.stability_margins(l0, returnall=True)
     pm = np.atleast_1d(np.asarray(pm, dtype=float))
     wgc = np.atleast_1d(np.asarray(wgc, dtype=float))
     keep = np.isfinite(pm) & (wgc > 1e-9)
