@@ -133,7 +133,9 @@ class Backend(abc.ABC):
         with_force_sensors=False lets a simulation skip the F/T sensor's and the current read-out's models for a
         caller that reads neither (a loop fed the true force): their clocks, bias drift and noise draws still
         advance, so later reads continue exactly as if every period had been read, but this Sample's ``wrench``
-        and ``motor_current_mA`` are NaN and ``wrench_fresh`` is False. Hardware measures them regardless.
+        and ``motor_current_mA`` are NaN, ``wrench_fresh`` is False and ``status["ft_status"]`` None; a later
+        full read reports the same (NaN, None) until the F/T sensor's next sample, since the skipped one was never
+        computed. Hardware measures them regardless.
         """
 
     def contact_force_truth_N(self) -> float | None:

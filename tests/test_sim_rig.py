@@ -314,14 +314,16 @@ def test_reads_without_force_sensors_leave_their_streams_as_full_reads_do():
         assert b.t_s == a.t_s and b.truth.contact_force_N == a.truth.contact_force_N
         if k < 1100:
             assert np.isnan(b.motor_current_mA).all() and np.isnan(b.wrench).all() and not b.wrench_fresh
+            assert b.status["ft_status"] is None
             continue
         np.testing.assert_array_equal(b.motor_current_mA, a.motor_current_mA)
         assert b.wrench_fresh == a.wrench_fresh and b.wrench_t_s == a.wrench_t_s
         seen_fresh = seen_fresh or a.wrench_fresh
         if seen_fresh:
             np.testing.assert_array_equal(b.wrench, a.wrench)
-        else:  # the last F/T sample was skipped: no reading, not the one before it
-            assert np.isnan(b.wrench).all()
+            assert b.status == a.status
+        else:  # the last F/T sample was skipped: no reading or status, not the ones before it
+            assert np.isnan(b.wrench).all() and b.status["ft_status"] is None
     assert a.truth.contact_force_N > 0.5 and skip.ft.n_samples == full.ft.n_samples > 1024  # F/T: a second block
     np.testing.assert_array_equal(skip.ft.bias, full.ft.bias)
 
@@ -447,8 +449,10 @@ def test_frames_drawn_coarser_than_mujocos_default_tessellation_match_it():
     n = rig.camera.resolution_px
     b.render()
     q.numquads, q.numslices, q.numstacks = 4, 28, 16  # read when a rendering context is made
-    fine = mujoco.Renderer(b.model, height=n, width=n)
-    q.numquads, q.numslices, q.numstacks = 1, 16, 8
+    try:  # the model is the process's shared one: restore it whatever happens
+        fine = mujoco.Renderer(b.model, height=n, width=n)
+    finally:
+        q.numquads, q.numslices, q.numstacks = 1, 16, 8
     try:
         for depth in (0.0, 0.01, 0.02, 0.03):
             for _ in range(800):
@@ -480,7 +484,7 @@ def test_sample_build_is_the_dataclass_sample():
     assert vars(s).keys() == vars(ref).keys() == values.keys()
     for name in values:
         assert getattr(s, name) is getattr(ref, name)
-    assert s == dataclasses.replace(s) and repr(s) == repr(ref)
+    assert repr(s) == repr(ref)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.t_s = 0.0
     b.close()

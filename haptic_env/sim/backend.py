@@ -268,6 +268,7 @@ class SimBackend(Backend):
         else:
             self.current_readout.skip()
             current, wrench = UNREAD_CURRENT_MA, UNREAD_WRENCH
+            status["ft_status"] = None  # no reading, so no status either (not an older one)
         return Sample.build(
             t_s=float(d.time) if t_s is None else t_s, encoder_counts=np.array(counts, dtype=np.int64),
             motor_current_mA=current, wrench=wrench, wrench_t_s=float(ft.last_t_s), wrench_fresh=self._wrench_fresh,

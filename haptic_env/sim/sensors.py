@@ -103,7 +103,7 @@ class FTSensorModel:
         self.next_sample_s = self.phase_s
         self.last = np.zeros(6)
         self.last_t_s = -math.inf
-        self.last_status = 0
+        self.last_status: int | None = 0
         self.n_samples = 0
         self._noise: list[list[float]] = []  # rows of white noise, one per sample (N, N m)
         self._drift: list[list[float]] = []  # rows of the bias's random-walk steps
@@ -135,14 +135,14 @@ class FTSensorModel:
 
     def skip_sample(self) -> None:
         """Let the due sample pass unread: the bias drifts and the noise is drawn as in `sample`, so later samples
-        are exactly those of a sensor read every time. `last` becomes NaN (the reading at `last_t_s` was never
-        computed: no older reading stands in for it)."""
+        are exactly those of a sensor read every time. `last` becomes NaN and `last_status` None (the reading at
+        `last_t_s` was never computed: no older reading or status stands in for it)."""
         drift, _ = self._next_rows()
         bias = self._bias
         for i in range(6):
             bias[i] = bias[i] + drift[i]
         self.last = UNREAD_WRENCH
-        self.last_status = 0
+        self.last_status = None
         self._advance_clock()
 
     def sample(self, wrench_true: np.ndarray) -> np.ndarray:
