@@ -51,6 +51,21 @@ def test_exact_delay_margin_two_ways_against_closed_form():
     )
 
 
+def test_delay_margin_refuses_a_crossover_without_a_finite_phase_margin(monkeypatch):
+    """An overflow in python-control's phase at a crossover (NaN margin) must not drop that crossover silently
+    (the critical delay would come out too long): delay_margin raises instead."""
+    real = ct.stability_margins
+
+    def overflowed(sys, returnall=False):
+        gm, pm, sm, wpc, wgc, wms = real(sys, returnall=returnall)
+        return gm, np.full_like(np.asarray(pm, dtype=float), np.nan), sm, wpc, wgc, wms
+
+    assert math.isfinite(delay_margin(pf_model()).critical_delay_s)
+    monkeypatch.setattr(ct, "stability_margins", overflowed)
+    with pytest.raises(ArithmeticError, match="without a finite phase margin"):
+        delay_margin(pf_model())
+
+
 def test_nyquist_count_changes_at_the_critical_delay_and_matches_python_control():
     t = t_star_closed_form(M, B, KE)
     assert nyquist_stability(pf_model(), 0.99 * t).stable

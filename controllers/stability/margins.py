@@ -313,11 +313,16 @@ def delay_margin(loop: LoopLike) -> DelayMargin:
         return DelayMargin(0.0, float("nan"), float("nan"), "phase-margin")
     with np.errstate(over="ignore"):
         # python-control also searches the stability margin (the nearest approach to -1) by the roots of a
-        # polynomial of twice the loop's order, whose evaluation overflows for the rig's high-order loops; that
-        # output is not used here; the gain crossovers (|L| = 1) and their phase margins come from their own roots
+        # polynomial of about four times the loop's order, whose evaluation overflows for the rig's high-order
+        # loops; that output is not used here. The gain crossovers (|L| = 1) come from their own roots, and an
+        # overflow in their phase would show as a non-finite margin, refused below rather than dropped
         _, pm, _, _, wgc, _ = ct.stability_margins(l0, returnall=True)
     pm = np.atleast_1d(np.asarray(pm, dtype=float))
     wgc = np.atleast_1d(np.asarray(wgc, dtype=float))
+    lost = np.isfinite(wgc) & (wgc > 1e-9) & ~np.isfinite(pm)
+    if np.any(lost):
+        raise ArithmeticError(f"delay_margin: python-control found gain crossovers at {wgc[lost]} rad/s without a "
+                              f"finite phase margin ({pm[lost]}); use delay_margin_nyquist for this loop")
     keep = np.isfinite(pm) & (wgc > 1e-9)
     if not np.any(np.abs(lp.poles) <= 1e-12) and abs(abs(complex(lp(np.array([0j]))[0])) - 1.0) < 1e-9:
         # |L0(0)| = 1 exactly: a crossover found at w -> 0 is the drift mode's root at s = 0 (marginal for every

@@ -18,8 +18,8 @@
          quad, a capsule or cylinder 16 x 8 facets. Mesa's software rasteriser spends most of a frame setting up
          triangles (the knife edge's capsule, 4 pixels in the frame, cost 0.17 ms of it); a 128 px frame takes
          about 0.48x the time. Lighting is per vertex, so pixels move by at most 2 grey levels in the nominal
-         view (more only along a few edge pixels); the default vision model scores the same on data sets
-         rendered either way (README). -->
+         view (up to 4 on a few pixels of the knife edge's outline); the default vision model scores within one
+         validation image on data sets rendered either way (README). -->
     <quality shadowsize="0" offsamples="0" numquads="1" numslices="16" numstacks="8"/>
     <global offwidth="256" offheight="256"/>
     <headlight ambient="0.25 0.25 0.25" diffuse="0.30 0.30 0.30" specular="0.02 0.02 0.02"/>
