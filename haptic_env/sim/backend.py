@@ -260,15 +260,15 @@ class SimBackend(Backend):
         f0, e0, r0, t0 = d0.status_values()
         f1, e1, r1, t1 = d1.status_values()
         ft = self.ft
-        status = {"fault": [f0, f1], "following_error_m": [e0, e1], "position_ref_m": [r0, r1],
-                  "target_reached": [t0, t1], "ft_status": ft.last_status}
         if with_force_sensors:
             current = self.current_readout.measure(mean_current0_A, mean_current1_A)
-            wrench = ft.last.copy()
+            wrench, ft_status = ft.last.copy(), ft.last_status
         else:
             self.current_readout.skip()
-            current, wrench = UNREAD_CURRENT_MA, UNREAD_WRENCH
-            status["ft_status"] = None  # no reading, so no status either (not an older one)
+            # no reading, so no status either (not an older one)
+            current, wrench, ft_status = UNREAD_CURRENT_MA, UNREAD_WRENCH, None
+        status = {"fault": [f0, f1], "following_error_m": [e0, e1], "position_ref_m": [r0, r1],
+                  "target_reached": [t0, t1], "ft_status": ft_status}
         return Sample.build(
             t_s=float(d.time) if t_s is None else t_s, encoder_counts=np.array(counts, dtype=np.int64),
             motor_current_mA=current, wrench=wrench, wrench_t_s=float(ft.last_t_s), wrench_fresh=self._wrench_fresh,
